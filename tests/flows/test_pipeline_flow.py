@@ -36,8 +36,8 @@ def test_unknown_forces_methods_and_runners_are_named(smoke_dir: Path, tmp_path:
         check_inputs(str(smoke_dir), forces=["Mz"], params=DEFAULTS)
     with pytest.raises(BadInputError, match=r"task_runner 'ray' is neither 'dask'"):
         check_inputs(str(smoke_dir), task_runner="ray", params=DEFAULTS)
-    with pytest.raises(BadInputError, match=r"the lake 's3://bucket/lake' is a URL"):
-        check_inputs(str(smoke_dir), lake="s3://bucket/lake", params=DEFAULTS)
+    with pytest.raises(BadInputError, match=r"the lake 'gs://bucket/lake' is a URL"):
+        check_inputs(str(smoke_dir), lake="gs://bucket/lake", params=DEFAULTS)
     (tmp_path / "lakefile").write_text("x")
     with pytest.raises(BadInputError, match=r"is a file, not a folder"):
         check_inputs(str(smoke_dir), lake=str(tmp_path / "lakefile"), params=DEFAULTS)

@@ -45,7 +45,10 @@ PLOT_HELP = (
 )
 
 
-LakeOption = Annotated[Path | None, typer.Option("--lake", help="The lake folder (default: params.yaml).")]
+LakeOption = Annotated[
+    str | None,
+    typer.Option("--lake", help="The lake: a folder, or s3://bucket/prefix (default: params.yaml)."),
+]
 CampaignOption = Annotated[
     str | None, typer.Option("--campaign", help="Only this campaign id (default: all).")
 ]

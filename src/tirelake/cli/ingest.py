@@ -22,6 +22,7 @@ from rich.table import Table
 
 from tirelake.config import load_params, project_root, resolve
 from tirelake.errors import TirelakeError
+from tirelake.lake.location import resolve_lake
 
 if TYPE_CHECKING:
     from tirelake.ingest import IngestSummary, RunOutcome
@@ -38,7 +39,10 @@ def ingest_command(
         Path | None, typer.Argument(help="The campaign folder (campaign.yaml, test_plan.csv, day folders).")
     ] = None,
     lake: Annotated[
-        Path | None, typer.Option("--lake", help="The lake folder (default: params.yaml ingest.lake).")
+        str | None,
+        typer.Option(
+            "--lake", help="The lake: a folder, or s3://bucket/prefix (default: params.yaml ingest.lake)."
+        ),
     ] = None,
     workers: Annotated[
         int | None, typer.Option("--workers", help="Runs processed in parallel (default: one per core).")
@@ -60,7 +64,7 @@ def ingest_command(
         params = load_params(root)
         section = params.get("ingest", {})
         campaign = resolve(campaign_dir or section.get("campaign", "data/campaigns/demo"), root)
-        lake_dir = resolve(lake or section.get("lake", "data/lake"), root)
+        lake_dir = resolve_lake(lake or section.get("lake", "data/lake"), root)
         ingest_params = IngestParams.from_mapping(section)
         progress = _progress(quiet)
         task = None

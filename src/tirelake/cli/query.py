@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import sys
 from enum import StrEnum
-from pathlib import Path
 from typing import Annotated
 
 import polars as pl
 import typer
 
-from tirelake.config import load_params, project_root, resolve
+from tirelake.config import load_params, project_root
 from tirelake.errors import BadInputError, TirelakeError
+from tirelake.lake.location import Lake, lake_exists, resolve_lake
 
 HELP = (
     "Run SQL over the lake's DuckDB views: runs, campaigns, signals, forces (committed runs only; "
@@ -33,13 +33,13 @@ class Format(StrEnum):
     json = "json"
 
 
-def run_query(sql: str, lake: Path) -> pl.DataFrame | None:
+def run_query(sql: str, lake: Lake) -> pl.DataFrame | None:
     """The query's result as a polars frame; BadInputError for SQL DuckDB refuses."""
     import duckdb
 
     from tirelake.lake.catalog import connect, views
 
-    if not lake.is_dir():
+    if not lake_exists(lake):
         raise BadInputError(
             f"the lake {lake} does not exist; run `tirelake ingest CAMPAIGN_DIR --lake {lake}` first"
         )
@@ -57,7 +57,10 @@ def run_query(sql: str, lake: Path) -> pl.DataFrame | None:
 def query_command(
     sql: Annotated[str, typer.Argument(help='The SQL to run, e.g. "SELECT run, status, reason FROM runs".')],
     lake: Annotated[
-        Path | None, typer.Option("--lake", help="The lake folder (default: params.yaml ingest.lake).")
+        str | None,
+        typer.Option(
+            "--lake", help="The lake: a folder, or s3://bucket/prefix (default: params.yaml ingest.lake)."
+        ),
     ] = None,
     fmt: Annotated[Format, typer.Option("--format", "-f", help="Output format.")] = Format.table,
     max_rows: Annotated[int, typer.Option("--max-rows", help="Rows shown in table format (-1: all).")] = 50,
@@ -66,7 +69,7 @@ def query_command(
 
     try:
         root = project_root()
-        lake_dir = resolve(lake or load_params(root).get("ingest", {}).get("lake", "data/lake"), root)
+        lake_dir = resolve_lake(lake or load_params(root).get("ingest", {}).get("lake", "data/lake"), root)
         frame = run_query(sql, lake_dir)
     except TirelakeError as exc:
         fail(str(exc), exc.exit_code)

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from tirelake.config import load_params, resolve
+from tirelake.lake.location import resolve_lake
 
 
 def register(app: typer.Typer) -> None:
@@ -17,7 +18,7 @@ def register(app: typer.Typer) -> None:
             Path | None, typer.Option(help="Training outputs (default: params.yaml train.out)")
         ] = None,
         lake: Annotated[
-            Path | None, typer.Option(help="The lake, for test conditions in the figures")
+            str | None, typer.Option(help="The lake (a folder or s3://…), for test conditions in the figures")
         ] = None,
         out: Annotated[
             Path | None, typer.Option(help="Folder to write (default: params.yaml report.out)")
@@ -36,7 +37,7 @@ def register(app: typer.Typer) -> None:
         result = build_report(
             resolve(models or train.get("out", "data/models")),
             resolve(out or report.get("out", "reports")),
-            resolve(lake or train.get("lake", "data/lake")),
+            resolve_lake(lake or train.get("lake", "data/lake")),
             champion_protocol=train.get("champion_protocol", "grouped"),
             n_points=n_points,
             figure_method=report.get("figure_method", "nn"),

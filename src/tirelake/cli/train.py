@@ -12,12 +12,16 @@ from typing import Annotated
 import typer
 
 from tirelake.config import load_params, resolve
+from tirelake.lake.location import resolve_lake
 
 
 def register(app: typer.Typer) -> None:
     @app.command("train")
     def train_command(
-        lake: Annotated[Path | None, typer.Option(help="The lake (default: params.yaml train.lake)")] = None,
+        lake: Annotated[
+            str | None,
+            typer.Option(help="The lake: a folder or s3://bucket/prefix (default: params.yaml train.lake)"),
+        ] = None,
         campaign: Annotated[
             str | None, typer.Option(help="Campaign id (default: the lake's only one)")
         ] = None,
@@ -45,7 +49,7 @@ def register(app: typer.Typer) -> None:
 
         params = load_params()
         train = params.get("train", {})
-        lake_dir = resolve(lake or train.get("lake", "data/lake"))
+        lake_dir = resolve_lake(lake or train.get("lake", "data/lake"))
         forces = targets or train.get("forces") or ["Fx", "Fy", "Fz"]
         chosen = methods or train.get("methods") or ["nn", "rf", "rnn"]
         console = Console(stderr=True)

@@ -15,6 +15,10 @@ never from constants); compute; write its partition of ``revolutions`` atomicall
 run whose inputs and knobs are unchanged (the input key, stored in the file's metadata) is
 skipped; partitions of runs no longer committed are removed. Task caching is off (``NO_CACHE``):
 the input key decides what to skip, not Prefect's cache.
+
+The lake may be a folder or an ``s3://`` lake (``lake.location``): every read and write goes
+through ``lake.scan`` / ``lake.store``, which take either. On object storage a part is one PUT to
+its final key, so there are no temporary files to clean up.
 """
 
 from __future__ import annotations
@@ -33,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import polars as pl
-import pyarrow.parquet as pq
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 from prefect.cache_policies import NO_CACHE
@@ -41,7 +44,7 @@ from prefect.futures import as_completed as prefect_as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 from prefect.utilities.annotations import unmapped
 
-from tirelake.config import load_params, project_root, resolve
+from tirelake.config import load_params, project_root
 from tirelake.errors import BadInputError, TirelakeError
 from tirelake.features.extract import FeatureError
 from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunInfo, RunSignals
@@ -49,6 +52,7 @@ from tirelake.features.params import FEATURES_VERSION, FeatureParams
 from tirelake.features.step import featurize_run
 from tirelake.features.table import FLAG_COLUMNS, FLAG_MEANING, TABLE, register_revolutions, to_arrow
 from tirelake.lake import store
+from tirelake.lake.location import Lake, is_remote, lake_exists, resolve_lake, source, storage_options
 from tirelake.lake.scan import read_campaign, scan_raw, scan_table
 from tirelake.lake.schemas import INGESTED, PART_FILE, UNLABELLED
 from tirelake.rig.test_plan import Setpoints
@@ -125,7 +129,7 @@ class FeaturizeSummary:
     """What one featurize of one campaign did; the CLI prints it, the flow publishes it."""
 
     campaign: str
-    lake: Path
+    lake: Lake
     results: list[RunResult]
     seconds: float = 0.0
 
@@ -200,13 +204,13 @@ class FeaturizeSummary:
 # ------------------------------------------------------------------------------------- the lake
 
 
-def lake_campaigns(lake: Path) -> list[str]:
+def lake_campaigns(lake: Lake) -> list[str]:
     """The campaigns the lake holds (the ``campaigns`` table)."""
     frame = scan_table(lake, "campaigns", columns=[]).collect()
     return sorted(frame["campaign"].to_list())
 
 
-def plan_runs(lake: Path, campaign: str) -> list[RunJob]:
+def plan_runs(lake: Lake, campaign: str) -> list[RunJob]:
     """The committed runs of a campaign (ingested or unlabelled), in day and run order."""
     try:
         campaign_row = read_campaign(lake, campaign)
@@ -220,7 +224,7 @@ def plan_runs(lake: Path, campaign: str) -> list[RunJob]:
     return jobs
 
 
-def load_run(lake: Path, job: RunJob) -> tuple[RunSignals, RunForces | None, RunInfo]:
+def load_run(lake: Lake, job: RunJob) -> tuple[RunSignals, RunForces | None, RunInfo]:
     """A committed run's arrays from the lake (nulls become NaN for the numeric core)."""
     c = job.campaign_row
     signals = scan_table(
@@ -275,20 +279,22 @@ def load_run(lake: Path, job: RunJob) -> tuple[RunSignals, RunForces | None, Run
     return run_signals, forces, info
 
 
-def _stored_key(lake: Path, job: RunJob) -> str | None:
-    path = store.part_path(lake, TABLE, job.keys)
-    try:
-        metadata = pq.read_schema(path).metadata or {}
-    except (FileNotFoundError, OSError):
+def _stored_key(lake: Lake, job: RunJob) -> str | None:
+    metadata = store.read_part_metadata(lake, TABLE, job.keys)
+    if metadata is None:
         return None
     value = metadata.get(INPUT_KEY)
     return value.decode() if value else None
 
 
-def _stored_counts(lake: Path, job: RunJob) -> RunResult:
+def _stored_counts(lake: Lake, job: RunJob) -> RunResult:
     """What a kept partition holds, for the summary (flags are re-counted from the file)."""
     columns = [*FLAG_COLUMNS, "usable", "irregular_reason", "patch_problem"]
-    frame = pl.read_parquet(store.part_path(lake, TABLE, job.keys), columns=columns)
+    frame = pl.read_parquet(
+        source(lake, *store.part_parts(TABLE, job.keys)),
+        columns=columns,
+        storage_options=storage_options(lake),
+    )
     counts = {name: int(frame[name].sum()) for name in (*FLAG_COLUMNS, "usable")}
     reasons: Counter[str] = Counter()
     for column in ("irregular_reason", "patch_problem"):
@@ -297,7 +303,7 @@ def _stored_counts(lake: Path, job: RunJob) -> RunResult:
     return RunResult(job.day, job.run, ACTION_SKIPPED, frame.height, counts["usable"], counts, dict(reasons))
 
 
-def featurize_lake_run(lake: Path, job: RunJob, params: FeatureParams, force: bool = False) -> RunResult:
+def featurize_lake_run(lake: Lake, job: RunJob, params: FeatureParams, force: bool = False) -> RunResult:
     """One run: read, compute, write its partition of ``revolutions`` atomically (or skip it if unchanged).
 
     A run that cannot be featurized ends as a 'failed' result with its reason, never as an
@@ -331,7 +337,7 @@ def featurize_lake_run(lake: Path, job: RunJob, params: FeatureParams, force: bo
     )  # fmt: skip
 
 
-def remove_stale(lake: Path, campaign: str, jobs: list[RunJob]) -> list[RunResult]:
+def remove_stale(lake: Lake, campaign: str, jobs: list[RunJob]) -> list[RunResult]:
     """Remove revolutions partitions of runs that are no longer committed (quarantined or gone)."""
     wanted = {(j.day.isoformat(), j.run) for j in jobs}
     removed = []
@@ -341,12 +347,15 @@ def remove_stale(lake: Path, campaign: str, jobs: list[RunJob]) -> list[RunResul
     return removed
 
 
-def remove_dead_temp_files(lake: Path, campaign: str) -> int:
+def remove_dead_temp_files(lake: Lake, campaign: str) -> int:
     """Delete temporary files a killed featurize left in this campaign's revolutions partitions.
 
     A temporary file names the process that writes it (``.part-0.parquet.<pid>-<random>.tmp``):
     only those of processes that are gone are removed, so a featurize running beside this one is safe.
+    An object-store lake has none (a part is one PUT).
     """
+    if is_remote(lake):
+        return 0
     root = Path(lake) / TABLE / f"campaign={campaign}"
     removed = 0
     if not root.is_dir():
@@ -364,17 +373,18 @@ def remove_dead_temp_files(lake: Path, campaign: str) -> int:
 
 def resolve_defaults(
     lake: str | Path | None, params: dict[str, Any] | None = None
-) -> tuple[Path, FeatureParams]:
-    """Lake folder and knobs from the arguments, else params.yaml (``featurize``, then ``ingest.lake``)."""
+) -> tuple[Lake, FeatureParams]:
+    """Lake (a folder or s3://…) and knobs from the arguments, else params.yaml (``featurize``, then
+    ``ingest.lake``)."""
     root = project_root()
     loaded = params if params is not None else load_params(root)
     section = dict(loaded.get("featurize", {}) or {})
-    lake_dir = resolve(
+    lake_dir = resolve_lake(
         lake or section.pop("lake", None) or loaded.get("ingest", {}).get("lake", "data/lake"), root
     )
     section.pop("lake", None)
     feature_params = FeatureParams.from_mapping(section)
-    if not lake_dir.is_dir():
+    if not lake_exists(lake_dir):
         raise BadInputError(
             f"the lake {lake_dir} does not exist: run `tirelake ingest` first, or pass --lake"
         )
@@ -382,7 +392,7 @@ def resolve_defaults(
 
 
 def featurize_campaign(
-    lake: Path,
+    lake: Lake,
     campaign: str,
     params: FeatureParams,
     *,
@@ -416,7 +426,7 @@ def featurize_campaign(
 
 
 @task(name="featurize-run", cache_policy=NO_CACHE, task_run_name="featurize-{job.run}", retries=0)
-def featurize_run_task(lake: Path, job: RunJob, params: FeatureParams) -> RunResult:
+def featurize_run_task(lake: Lake, job: RunJob, params: FeatureParams) -> RunResult:
     """One run's revolutions into the lake (a run that cannot be featurized ends 'failed', with a reason)."""
     return featurize_lake_run(lake, job, params)
 

@@ -24,6 +24,7 @@ from prefect.utilities.annotations import quote, unmapped
 from tirelake.config import load_params, project_root, resolve
 from tirelake.ingest import IngestParams, IngestSession, RunOutcome, open_session
 from tirelake.ingest.discover import RunJob
+from tirelake.lake.location import resolve_lake
 
 SUMMARY_KEY = "ingest-summary"
 
@@ -46,7 +47,7 @@ def ingest_campaign_flow(campaign: str | None = None, lake: str | None = None) -
     root = project_root()
     section = load_params(root).get("ingest", {})
     campaign_dir = resolve(campaign or section.get("campaign", "data/campaigns/demo"), root)
-    lake_dir = resolve(lake or section.get("lake", "data/lake"), root)
+    lake_dir = resolve_lake(lake or section.get("lake", "data/lake"), root)
     session = open_session(campaign_dir, lake_dir, IngestParams.from_mapping(section))
     outcomes: list[RunOutcome] = []
     try:

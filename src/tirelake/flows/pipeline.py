@@ -76,6 +76,7 @@ from tirelake.flows.training import _train_params, _window_points, revolutions_f
 from tirelake.ingest import IngestParams, RunOutcome, open_session
 from tirelake.ingest.discover import RunJob, open_campaign
 from tirelake.ingest.run import IngestContext, ingest_run, outcome_for_failure
+from tirelake.lake.location import Lake, as_lake, check_reachable, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
 
@@ -120,7 +121,7 @@ class PipelineInputs:
 
     campaign_dir: Path
     campaign_id: str
-    lake: Path
+    lake: Lake  # a folder or an s3:// lake
     forces: list[str]
     methods: list[str]
     runner: RunnerChoice
@@ -189,9 +190,13 @@ def check_inputs(
     train = _train_params(params)
     campaign_dir = _local_path(str(campaign or ingest.get("campaign", "data/campaigns/demo")), "campaign")
     spec, _ = open_campaign(campaign_dir)  # the ingest's own messages: missing folder, no campaign.yaml…
-    lake_dir = _local_path(str(lake or ingest.get("lake", "data/lake")), "lake")
-    if lake_dir.exists() and not lake_dir.is_dir():
-        raise BadInputError(f"the lake {lake_dir} is a file, not a folder: pass -p lake=<folder>")
+    lake_dir = resolve_lake(str(lake or ingest.get("lake", "data/lake")))
+    if isinstance(lake_dir, Path):
+        if lake_dir.exists() and not lake_dir.is_dir():
+            raise BadInputError(f"the lake {lake_dir} is a file, not a folder: pass -p lake=<folder>")
+        lake_dir = lake_dir.resolve()
+    else:
+        check_reachable(lake_dir)  # the bucket answers to these credentials, before any work
     force_names = _names(forces, train.get("forces") or FORCES, FORCES, "force")
     method_names = _names(methods, train.get("methods") or ["nn", "rf", "rnn"], list(METHODS), "method")
     runner = parse_task_runner(task_runner)
@@ -201,7 +206,7 @@ def check_inputs(
         else resolve(params.get("report", {}).get("out", "reports")) / "pipeline" / spec.campaign_id
     )
     return PipelineInputs(
-        campaign_dir.resolve(), spec.campaign_id, lake_dir.resolve(), force_names, method_names, runner, out
+        campaign_dir.resolve(), spec.campaign_id, lake_dir, force_names, method_names, runner, out
     )
 
 
@@ -301,7 +306,7 @@ def ingest_stage(
     logger = get_run_logger()
     progress = Progress(progress_id, *progress_span)
     section = load_params().get("ingest", {})
-    session = open_session(Path(campaign), Path(lake), IngestParams.from_mapping(section))
+    session = open_session(Path(campaign), as_lake(lake), IngestParams.from_mapping(section))
     outcomes: list[RunOutcome] = []
     try:
         jobs = session.jobs
@@ -385,7 +390,7 @@ def train_stage(
     progress = Progress(progress_id, *progress_span)
     params = load_params()
     train = _train_params(params)
-    lake_dir = Path(lake)
+    lake_dir = as_lake(lake)
     _, campaign, data_hash = revolutions_for(lake_dir, campaign, _window_points(params))
     tracking.setup(train.get("mlflow_uri"))
     experiment_id = tracking.ensure_experiment(campaign)  # once, here, before any fan-out

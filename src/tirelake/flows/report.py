@@ -23,6 +23,7 @@ from prefect.cache_policies import NO_CACHE
 
 from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
+from tirelake.lake.location import resolve_lake
 
 NRMS_KEY = "nrms-table"
 
@@ -38,7 +39,7 @@ def report_defaults(params: dict[str, Any] | None = None) -> dict[str, Any]:
     return {
         "models": resolve(train.get("out", "data/models")),
         "out": resolve(report.get("out", "reports")),
-        "lake": resolve(train.get("lake", "data/lake")),
+        "lake": resolve_lake(train.get("lake", "data/lake")),
         "champion_protocol": train.get("champion_protocol", "grouped"),
         "n_points": FeatureParams.from_mapping(feat).n_points,
         "figure_method": report.get("figure_method", "nn"),
@@ -100,7 +101,7 @@ def report_task(
     defaults = report_defaults()
     models_dir = resolve(models) if models else defaults["models"]
     out_dir = resolve(out) if out else defaults["out"]
-    lake_dir = resolve(lake) if lake else defaults["lake"]
+    lake_dir = resolve_lake(lake) if lake else defaults["lake"]
     with tempfile.TemporaryDirectory(prefix="tirelake-report-") as scratch:
         source = models_dir
         if forces or methods:

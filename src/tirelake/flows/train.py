@@ -9,23 +9,23 @@ use more machines.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
 from tirelake import tracking
-from tirelake.config import load_params, resolve
+from tirelake.config import load_params
 from tirelake.errors import BadInputError
 from tirelake.flows.training import _train_params, _window_points, revolutions_for, train_force_method
+from tirelake.lake.location import as_lake, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
 
 
 @task(name="train-force-method", cache_policy=NO_CACHE)
 def train_task(lake: str, force: str, method: str, campaign: str, parent_run_id: str) -> dict[str, Any]:
-    result = train_force_method(Path(lake), force, method, campaign=campaign, parent_run_id=parent_run_id)
+    result = train_force_method(as_lake(lake), force, method, campaign=campaign, parent_run_id=parent_run_id)
     return {
         "force": force,
         "method": method,
@@ -51,7 +51,7 @@ def train_models(
 
     params = load_params()
     train = _train_params(params)
-    lake_dir = resolve(lake or train.get("lake", "data/lake"))
+    lake_dir = resolve_lake(lake or train.get("lake", "data/lake"))
     forces = list(forces or train.get("forces") or FORCES)
     methods = list(methods or train.get("methods") or ["nn", "rf", "rnn"])
     bad = [m for m in methods if m not in METHODS]

@@ -25,6 +25,7 @@ import polars as pl
 from tirelake import tracking
 from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
+from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, evaluate, make_estimator
 from tirelake.models.dataset import FORCES
 
@@ -50,11 +51,17 @@ def _train_params(params: dict[str, Any] | None = None) -> dict[str, Any]:
     return (params or load_params()).get("train", {})
 
 
-def revolutions_for(lake: Path, campaign: str | None, n_points: int) -> tuple[pl.DataFrame, str, str]:
-    """The campaign's revolutions table, its id, and the content hash of its files (the session)."""
+def revolutions_for(lake: Lake, campaign: str | None, n_points: int) -> tuple[pl.DataFrame, str, str]:
+    """The campaign's revolutions table, its id, and the content hash of its files (the session).
+
+    The hash is the same for the same files in a folder or in an ``s3://`` lake.
+    """
     from tirelake.features.table import register_revolutions
     from tirelake.lake.scan import scan_table
 
+    lake = as_lake(lake)
+    if isinstance(lake, S3Lake):
+        return _object_store_revolutions(lake, campaign, n_points)
     folder = lake / "revolutions"
     campaigns = sorted(p.name.split("=", 1)[1] for p in folder.glob("campaign=*")) if folder.is_dir() else []
     if not campaigns:
@@ -73,6 +80,39 @@ def revolutions_for(lake: Path, campaign: str | None, n_points: int) -> tuple[pl
     table = scan_table(lake, "revolutions", campaign=campaign).collect()
     parts = sorted((folder / f"campaign={campaign}").rglob("*.parquet"))
     return table, campaign, tracking.files_hash(parts)[:16]
+
+
+def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> str:
+    if not campaigns:
+        raise BadInputError(f"{lake}: the lake has no revolutions table; run `tirelake featurize` first")
+    if campaign is None:
+        if len(campaigns) > 1:
+            raise BadInputError(
+                f"{lake}: the lake holds campaigns {', '.join(campaigns)}; choose one with --campaign"
+            )
+        return campaigns[0]
+    if campaign not in campaigns:
+        raise BadInputError(
+            f"{lake}: no revolutions of campaign '{campaign}' (there are: {', '.join(campaigns)})"
+        )
+    return campaign
+
+
+def _object_store_revolutions(
+    lake: S3Lake, campaign: str | None, n_points: int
+) -> tuple[pl.DataFrame, str, str]:
+    from tirelake.features.table import register_revolutions
+    from tirelake.lake import objectstore
+    from tirelake.lake.location import check_reachable
+    from tirelake.lake.scan import scan_table
+
+    check_reachable(lake)
+    found = [f.split("=", 1)[1] for f in lake.list_folders("revolutions") if f.startswith("campaign=")]
+    campaign = _pick_campaign(lake, sorted(found), campaign)
+    register_revolutions(n_points)
+    table = scan_table(lake, "revolutions", campaign=campaign).collect()
+    parts = [k for k in lake.list_keys("revolutions", f"campaign={campaign}") if k.endswith(".parquet")]
+    return table, campaign, objectstore.files_hash(lake, parts)[:16]
 
 
 def _window_points(params: dict[str, Any]) -> int:
@@ -102,7 +142,7 @@ def _plain(value: Any) -> Any:
 
 
 def train_force_method(
-    lake: Path,
+    lake: Lake,
     force: str,
     method: str,
     *,
@@ -286,7 +326,7 @@ def _track(result: TrainResult, results, dataset, model, all_params, data_hash, 
 
 
 def train_all(
-    lake: Path,
+    lake: Lake,
     forces: Sequence[str],
     methods: Sequence[str],
     *,

@@ -44,6 +44,7 @@ from tirelake.ingest.validate import (
 )
 from tirelake.ingest.wheel_speed import check_wheel_speed
 from tirelake.lake import store
+from tirelake.lake.location import Lake
 from tirelake.lake.schemas import INGESTED, QUARANTINED, RUNS, UNLABELLED, check_table
 from tirelake.rig.campaign import CampaignSpec
 from tirelake.rig.flattrac_io import CHANNELS as DAT_CHANNELS
@@ -68,7 +69,7 @@ logging.getLogger("nptdms").setLevel(logging.ERROR)
 
 @dataclass(frozen=True)
 class IngestContext:
-    lake: Path
+    lake: Lake  # a folder or an s3:// lake
     campaign_dir: Path
     spec: CampaignSpec
     params: IngestParams
@@ -367,7 +368,7 @@ def _record_fit(row: dict[str, Any], fit: ClockFit) -> None:
 # --- the lake -----------------------------------------------------------------------------------------
 
 
-def _existing_row(lake: Path, keys: dict[str, object]) -> dict[str, Any] | None:
+def _existing_row(lake: Lake, keys: dict[str, object]) -> dict[str, Any] | None:
     try:
         table = store.read_part(lake, RUNS.name, keys)
     except Exception:  # an unreadable commit record is no commit: the run is redone
@@ -377,15 +378,11 @@ def _existing_row(lake: Path, keys: dict[str, object]) -> dict[str, Any] | None:
     return table.to_pylist()[0]
 
 
-def _intact(lake: Path, keys: dict[str, object], row: dict[str, Any]) -> bool:
+def _intact(lake: Lake, keys: dict[str, object], row: dict[str, Any]) -> bool:
     """The partitions a commit record names are there, with the recorded sizes (and no others)."""
     for table in ("signals", "forces"):
-        path = store.part_path(lake, table, keys)
         size = row.get(f"{table}_bytes")
-        if size is None:
-            if path.exists():
-                return False
-        elif not path.exists() or path.stat().st_size != size:
+        if store.part_size(lake, table, keys) != size:
             return False
     return True
 

@@ -43,6 +43,7 @@ from tirelake.ingest.run import (
     outcome_for_failure,
 )
 from tirelake.lake import store
+from tirelake.lake.location import Lake, as_lake
 from tirelake.lake.scan import scan_raw
 from tirelake.lake.schemas import CAMPAIGNS, INGESTED, UNLABELLED, conform
 from tirelake.rig.campaign import CampaignSpec
@@ -64,7 +65,7 @@ class IngestSummary:
 
     campaign_id: str
     campaign_dir: Path
-    lake: Path
+    lake: Lake
     outcomes: list[RunOutcome]
     notes: list[CampaignNote] = field(default_factory=list)
     repaired: int = 0
@@ -175,11 +176,13 @@ class IngestSession:
 
 
 def open_session(
-    campaign_dir: str | Path, lake: str | Path, params: IngestParams | None = None
+    campaign_dir: str | Path, lake: str | Lake, params: IngestParams | None = None
 ) -> IngestSession:
-    """Check the campaign folder and the lake, take the lock, repair, write the campaigns row."""
+    """Check the campaign folder and the lake (a folder or an ``s3://`` lake), take the lock, repair,
+    write the campaigns row."""
     campaign_dir = Path(campaign_dir).resolve()
-    lake = Path(lake).resolve()
+    lake = as_lake(lake)
+    lake = lake.resolve() if isinstance(lake, Path) else lake
     scan = scan_campaign(campaign_dir)  # BadInputError for a missing folder or campaign.yaml
     store.check_writable(lake)
     stack = contextlib.ExitStack()
@@ -197,7 +200,7 @@ def open_session(
 
 def ingest_campaign(
     campaign_dir: str | Path,
-    lake: str | Path,
+    lake: str | Lake,
     params: IngestParams | None = None,
     *,
     workers: int | None = None,
@@ -229,7 +232,7 @@ def ingest_campaign(
     return summary
 
 
-def repair(lake: Path, campaign: str) -> int:
+def repair(lake: Lake, campaign: str) -> int:
     """Remove what an interrupted ingest of this campaign left: temp files, uncommitted partitions."""
     removed = store.remove_temp_files(lake, campaign)
     try:
@@ -273,7 +276,7 @@ def campaign_table(spec: CampaignSpec, sha: str) -> pa.Table:
     return conform(CAMPAIGNS.name, {f.name: one(values[f.name], f.type) for f in CAMPAIGNS.schema})
 
 
-def write_campaign_row(lake: Path, spec: CampaignSpec, sha: str) -> bool:
+def write_campaign_row(lake: Lake, spec: CampaignSpec, sha: str) -> bool:
     """Write the campaigns row if it changed (so an unchanged campaign leaves its file untouched)."""
     keys = {"campaign": spec.campaign_id}
     table = campaign_table(spec, sha)

@@ -7,6 +7,17 @@ why), ``campaigns``, and ``signals`` / ``forces`` over *committed* runs only (th
 every file, committed or not, for debugging an interrupted ingest.
 
 The partition keys are typed VARCHAR / DATE / VARCHAR, exactly as polars reads them.
+
+On object storage (an ``s3://`` lake) nothing is downloaded at run time: DuckDB's ``httpfs``
+extension is not used (autoloading and autoinstalling extensions are switched off). Each view
+reads an Arrow dataset of the table's parts, built from one listing of the lake (object sizes
+known, partition keys from the keys, typed as above) and scanned by pyarrow's S3 filesystem in
+parallel, with DuckDB's filters and projections pushed down. Measured on the smoke lake against
+a local S3 server: ``read_parquet('s3://…/*/*/*/part-0.parquet', union_by_name = true)`` through
+a registered fsspec filesystem (pyarrow's behind ``ArrowFSWrapper``) took 13 s to create the views
+and 4 to 7 s per query (every bind lists the glob and HEADs and reads every file's footer from
+Python, one at a time); the datasets take 0.1 s and well under a second. The fsspec filesystem is
+still registered, so an ad-hoc ``read_parquet('s3://…')`` in a query works too.
 """
 
 from __future__ import annotations
@@ -14,8 +25,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import duckdb
+import pyarrow as pa
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
 
-from tirelake.lake.schemas import DUCKDB_KEY_TYPES, PART_FILE, RUNS, TABLES, TableSpec
+from tirelake.lake.location import Lake, S3Lake, as_lake
+from tirelake.lake.schemas import ARROW_KEY_TYPES, DUCKDB_KEY_TYPES, PART_FILE, RUNS, TABLES, TableSpec
 
 
 def _quote(text: str) -> str:
@@ -45,6 +60,45 @@ def _key_depth(folder: Path) -> list[str]:
     return [p.split("=", 1)[0] for p in parts if "=" in p]
 
 
+class _Listing:
+    """The lake's part objects and their sizes, from one listing of an ``s3://`` lake."""
+
+    def __init__(self, lake: S3Lake):
+        self.lake = lake
+        self.parts: dict[str, list[tuple[list[str], int]]] = {}
+        for key, size in lake.list_objects():
+            segments = key.split("/")
+            if len(segments) > 1 and segments[-1] == PART_FILE and not segments[0].startswith((".", "_")):
+                self.parts.setdefault(segments[0], []).append((segments, size))
+
+    def files(self, name: str, depth: int) -> list[tuple[list[str], int]]:
+        return [(s, n) for s, n in self.parts.get(name, []) if len(s) == depth + 2]
+
+    def key_names(self, name: str) -> list[str]:
+        found = self.parts.get(name)
+        return [] if not found else [p.split("=", 1)[0] for p in found[0][0][1:-1] if "=" in p]
+
+    def dataset(self, name: str, keys: list[str], schema: pa.Schema | None) -> pads.Dataset:
+        """An Arrow dataset of one table's parts: sizes known (no HEAD per file), keys from the paths."""
+        fs = self.lake.arrow_fs()
+        files = self.files(name, len(keys))
+        paths = [f"{self.lake.bucket}/{self.lake.key(*segments)}" for segments, _ in files]
+        if schema is None:  # a table no step declared: its first file's columns
+            schema = pq.read_schema(paths[0], filesystem=fs)
+        types = {k: ARROW_KEY_TYPES.get(k, pa.string()) for k in keys}
+        full = pa.schema([pa.field(k, types[k]) for k in keys] + [f for f in schema if f.name not in types])
+        fmt = pads.ParquetFileFormat()
+        fragments = []
+        for path, (segments, size) in zip(paths, files, strict=True):
+            values = dict(p.split("=", 1) for p in segments[1:-1])
+            expression = None
+            for k in keys:
+                term = pads.field(k) == pa.scalar(values[k]).cast(types[k])
+                expression = term if expression is None else expression & term
+            fragments.append(fmt.make_fragment(path, fs, partition_expression=expression, file_size=size))
+        return pads.FileSystemDataset(fragments, full, fmt, fs)
+
+
 def _raw_view_sql(lake: Path, name: str, keys: list[str], columns: list[str] | None) -> str:
     hive_types = ", ".join(f"{_quote(k)}: {_quote(DUCKDB_KEY_TYPES.get(k, 'VARCHAR'))}" for k in keys)
     source = (
@@ -59,9 +113,11 @@ def _raw_view_sql(lake: Path, name: str, keys: list[str], columns: list[str] | N
     return f"SELECT {select} FROM {source}"
 
 
-def connect(lake: str | Path) -> duckdb.DuckDBPyConnection:
+def connect(lake: str | Lake) -> duckdb.DuckDBPyConnection:
     """An in-memory DuckDB connection with one view per lake table (empty, typed, if it has no files)."""
-    lake = Path(lake)
+    lake = as_lake(lake)
+    if isinstance(lake, S3Lake):
+        return _connect_object_store(lake)
     con = duckdb.connect(":memory:")
     declared: dict[str, TableSpec] = dict(TABLES)
     for name, spec in declared.items():
@@ -74,6 +130,48 @@ def connect(lake: str | Path) -> duckdb.DuckDBPyConnection:
         else:
             con.register(f"_empty_{name}", spec.full_schema.empty_table())
             con.execute(f"CREATE VIEW {_ident(raw)} AS SELECT * FROM {_ident('_empty_' + name)}")
+    _committed_views(con, declared)
+    # tables a later step writes without declaring them here
+    if lake.is_dir():
+        for folder in sorted(p for p in lake.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
+            if folder.name in declared:
+                continue
+            keys = _key_depth(folder)
+            if keys and _has_files(folder, len(keys)):
+                con.execute(
+                    f"CREATE VIEW {_ident(folder.name)} AS {_raw_view_sql(lake, folder.name, keys, None)}"
+                )
+    return con
+
+
+def _connect_object_store(lake: S3Lake) -> duckdb.DuckDBPyConnection:
+    """``connect`` for an ``s3://`` lake: the same views, over Arrow datasets of the listed parts."""
+    listing = _Listing(lake)
+    con = duckdb.connect(
+        ":memory:", config={"autoinstall_known_extensions": False, "autoload_known_extensions": False}
+    )
+    con.register_filesystem(lake.fsspec())  # ad-hoc read_parquet('s3://…') in a query
+    declared: dict[str, TableSpec] = dict(TABLES)
+    for name, spec in declared.items():
+        raw = f"{name}_all"
+        if listing.files(name, len(spec.keys)):
+            con.register(f"_arrow_{name}", listing.dataset(name, list(spec.keys), spec.schema))
+            columns = ", ".join(_ident(c) for c in [*spec.keys, *spec.schema.names])
+            con.execute(f"CREATE VIEW {_ident(raw)} AS SELECT {columns} FROM {_ident('_arrow_' + name)}")
+        else:
+            con.register(f"_empty_{name}", spec.full_schema.empty_table())
+            con.execute(f"CREATE VIEW {_ident(raw)} AS SELECT * FROM {_ident('_empty_' + name)}")
+    _committed_views(con, declared)
+    for name in sorted(listing.parts):
+        keys = listing.key_names(name)
+        if name not in declared and keys and listing.files(name, len(keys)):
+            con.register(f"_arrow_{name}", listing.dataset(name, keys, None))
+            con.execute(f"CREATE VIEW {_ident(name)} AS SELECT * FROM {_ident('_arrow_' + name)}")
+    return con
+
+
+def _committed_views(con: duckdb.DuckDBPyConnection, declared: dict[str, TableSpec]) -> None:
+    """Each declared table's view over its committed partitions (the runs table's statuses)."""
     for name, spec in declared.items():
         raw = f"{name}_all"
         if spec.visible_statuses is None:
@@ -86,17 +184,6 @@ def connect(lake: str | Path) -> duckdb.DuckDBPyConnection:
             f"(SELECT {keys} FROM {_ident(RUNS.name + '_all')} WHERE status IN ({statuses})) AS c "
             f"USING ({keys})"
         )
-    # tables a later step writes without declaring them here
-    if lake.is_dir():
-        for folder in sorted(p for p in lake.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
-            if folder.name in declared:
-                continue
-            keys = _key_depth(folder)
-            if keys and _has_files(folder, len(keys)):
-                con.execute(
-                    f"CREATE VIEW {_ident(folder.name)} AS {_raw_view_sql(lake, folder.name, keys, None)}"
-                )
-    return con
 
 
 def views(con: duckdb.DuckDBPyConnection) -> list[str]:

@@ -6,6 +6,9 @@ push-down prune folders and columns. By default it shows only *committed* partit
 ``signals`` only once its ``runs`` row says ``ingested`` or ``unlabelled``, its ``forces`` only once
 it says ``ingested``. A run being (re)written, or left half-written by a killed ingest, is
 invisible.
+
+``lake`` is a folder or an ``s3://`` lake (``lake.location``): polars reads object storage
+natively, with the same globs and hive keys, given the lake's ``storage_options``.
 """
 
 from __future__ import annotations
@@ -16,7 +19,31 @@ from pathlib import Path
 
 import polars as pl
 
+from tirelake.lake.location import Lake, S3Lake, as_lake, storage_options
 from tirelake.lake.schemas import PART_FILE, POLARS_KEY_TYPES, RUNS, TableSpec, table_spec
+
+
+def _object_glob(
+    lake: S3Lake, spec: TableSpec, campaign: str | None, fixed: dict[str, str] | None = None
+) -> str | None:
+    """The same glob as ``_glob``, as an ``s3://`` URL, if at least one object matches it.
+
+    ``fixed`` (a single day and run) narrows it to one partition: on object storage every listed
+    and opened file is a request, and featurize reads one run at a time (measured on the smoke
+    campaign against a local S3 server: 13 s for the featurize without it).
+    """
+    folder = [spec.name]
+    for name in spec.keys:
+        value = campaign if name == "campaign" else (fixed or {}).get(name)
+        if value is None:
+            break
+        folder.append(f"{name}={value}")
+    depth = len(spec.keys) - (len(folder) - 1)
+    for key in lake.list_keys(*folder):
+        parts = key.split("/")[len(folder) :]
+        if len(parts) == depth + 1 and parts[-1] == PART_FILE:
+            return lake.url_of(*folder, *(["*"] * depth), PART_FILE)
+    return None
 
 
 def _glob(lake: Path, spec: TableSpec, campaign: str | None) -> str | None:
@@ -40,10 +67,16 @@ def _as_list(value: object | Iterable[object] | None) -> list[object] | None:
     return list(value)  # type: ignore[call-overload]
 
 
-def scan_raw(lake: str | Path, table: str, campaign: str | None = None) -> pl.LazyFrame:
+def scan_raw(
+    lake: str | Lake, table: str, campaign: str | None = None, *, _fixed: dict[str, str] | None = None
+) -> pl.LazyFrame:
     """Every file of a table, committed or not (for the ingest itself and for repairs)."""
     spec = table_spec(table)
-    pattern = _glob(Path(lake), spec, campaign)
+    lake = as_lake(lake)
+    if isinstance(lake, S3Lake):
+        pattern = _object_glob(lake, spec, campaign, _fixed)
+    else:
+        pattern = _glob(lake, spec, campaign)
     if pattern is None:
         return pl.LazyFrame(schema=spec.polars_schema)
     keys = {k: POLARS_KEY_TYPES[k] for k in spec.keys}
@@ -55,6 +88,7 @@ def scan_raw(lake: str | Path, table: str, campaign: str | None = None) -> pl.La
         missing_columns="insert",
         extra_columns="ignore",
         schema=spec.file_polars_schema,
+        storage_options=storage_options(lake),
     )
     return frame.select([*spec.keys, *spec.schema.names])
 
@@ -76,14 +110,20 @@ def _filter(
     return frame
 
 
-def committed_runs(lake: str | Path, statuses: Sequence[str], campaign: str | None = None) -> pl.LazyFrame:
+def committed_runs(
+    lake: str | Lake,
+    statuses: Sequence[str],
+    campaign: str | None = None,
+    *,
+    _fixed: dict[str, str] | None = None,
+) -> pl.LazyFrame:
     """Keys (campaign, day, run) of the runs whose commit record has one of ``statuses``."""
-    runs = scan_raw(lake, RUNS.name, campaign)
+    runs = scan_raw(lake, RUNS.name, campaign, _fixed=_fixed)
     return runs.filter(pl.col("status").is_in(list(statuses))).select(RUNS.keys)
 
 
 def scan_table(
-    lake: str | Path,
+    lake: str | Lake,
     table: str,
     *,
     campaign: str | None = None,
@@ -99,10 +139,14 @@ def scan_table(
     no commit record covers (debugging an interrupted ingest).
     """
     spec = table_spec(table)
-    frame = _filter(scan_raw(lake, table, campaign), spec, campaign, _as_list(days), _as_list(runs))
+    lake = as_lake(lake)
+    fixed = _one_partition(lake, campaign, _as_list(days), _as_list(runs))
+    frame = _filter(
+        scan_raw(lake, table, campaign, _fixed=fixed), spec, campaign, _as_list(days), _as_list(runs)
+    )
     if committed and spec.visible_statuses is not None:
         keys = _filter(
-            committed_runs(lake, spec.visible_statuses, campaign),
+            committed_runs(lake, spec.visible_statuses, campaign, _fixed=fixed),
             RUNS,
             campaign,
             _as_list(days),
@@ -117,7 +161,19 @@ def scan_table(
     return frame
 
 
-def read_campaign(lake: str | Path, campaign: str) -> dict[str, object]:
+def _one_partition(
+    lake: Lake, campaign: str | None, days: list[object] | None, runs: list[object] | None
+) -> dict[str, str] | None:
+    """On object storage, the day and run of a scan of exactly one run (its glob then names it)."""
+    if not isinstance(lake, S3Lake) or campaign is None or not days or not runs:
+        return None
+    if len(days) != 1 or len(runs) != 1:
+        return None
+    day = days[0] if isinstance(days[0], dt.date) else dt.date.fromisoformat(str(days[0]))
+    return {"day": day.isoformat(), "run": str(runs[0])}
+
+
+def read_campaign(lake: str | Lake, campaign: str) -> dict[str, object]:
     """The campaigns row of one campaign as a dict (liner radius, rates, counts per rev …).
 
     Later steps read these from the lake, never from constants: campaigns differ.

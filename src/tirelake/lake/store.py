@@ -12,6 +12,11 @@ Why this shape:
   the kernel even if the process is killed.
 * **Same input, same bytes.** Nothing time- or host-dependent goes into the files, so re-running an
   ingest reproduces the lake byte for byte and content hashes can decide what changed.
+
+A lake is a ``Path`` (everything above) or an ``S3Lake`` (``lake.location``): each public function
+here takes either and sends an ``S3Lake`` to ``lake.objectstore`` (one atomic PUT per part, no
+temporary objects) and its lock to ``lake.lease`` (a lease object taken with a conditional PUT).
+The local code paths are the ones that were here before object storage: same calls, same bytes.
 """
 
 from __future__ import annotations
@@ -31,6 +36,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tirelake.errors import BadInputError, TirelakeError
+from tirelake.lake import objectstore
+from tirelake.lake.lease import campaign_lease
+from tirelake.lake.location import Lake, S3Lake
 from tirelake.lake.schemas import PART_FILE, check_table, table_spec
 
 TEMP_SUFFIX = ".tmp"
@@ -48,7 +56,7 @@ class LakeBusyError(BadInputError):
 
 @dataclass(frozen=True)
 class PartInfo:
-    path: Path
+    path: Path | str  # a file, or an s3:// URL
     sha256: str
     bytes: int
 
@@ -58,14 +66,20 @@ def key_value(value: object) -> str:
     return value.isoformat() if hasattr(value, "isoformat") else str(value)
 
 
-def partition_dir(lake: Path, table: str, keys: Mapping[str, object]) -> Path:
+def partition_parts(table: str, keys: Mapping[str, object]) -> tuple[str, ...]:
+    """A partition's path inside the lake as segments: ``(table, "campaign=…", "day=…", "run=…")``."""
     spec = table_spec(table)
     if set(keys) != set(spec.keys):
         raise TirelakeError(f"table '{table}' is partitioned by {spec.keys}, got keys {tuple(keys)}")
-    folder = Path(lake) / table
-    for name in spec.keys:
-        folder = folder / f"{name}={key_value(keys[name])}"
-    return folder
+    return (table, *(f"{name}={key_value(keys[name])}" for name in spec.keys))
+
+
+def part_parts(table: str, keys: Mapping[str, object]) -> tuple[str, ...]:
+    return (*partition_parts(table, keys), PART_FILE)
+
+
+def partition_dir(lake: Path, table: str, keys: Mapping[str, object]) -> Path:
+    return Path(lake).joinpath(*partition_parts(table, keys))
 
 
 def part_path(lake: Path, table: str, keys: Mapping[str, object]) -> Path:
@@ -99,13 +113,18 @@ def _write_options(table: str) -> dict[str, object]:
 
 
 def write_part(
-    lake: Path, table: str, keys: Mapping[str, object], data: pa.Table, fsync: bool = False
+    lake: Lake, table: str, keys: Mapping[str, object], data: pa.Table, fsync: bool = False
 ) -> PartInfo:
     """Check ``data`` against the table's schema and put it in its partition atomically.
 
-    Returns the final file's content hash and size, which the runs row records.
+    Returns the final file's content hash and size, which the runs row records. On object
+    storage the part is one PUT (atomic, and durable once acknowledged: ``fsync`` has no meaning).
     """
     check_table(table, data)
+    if isinstance(lake, S3Lake):
+        parts = part_parts(table, keys)
+        digest, size = objectstore.put_part(lake, parts, data, _write_options(table))
+        return PartInfo(lake.url_of(*parts), digest, size)
     folder = partition_dir(lake, table, keys)
     folder.mkdir(parents=True, exist_ok=True)
     final = folder / PART_FILE
@@ -135,8 +154,10 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def remove_part(lake: Path, table: str, keys: Mapping[str, object]) -> bool:
+def remove_part(lake: Lake, table: str, keys: Mapping[str, object]) -> bool:
     """Delete a partition's file (and its folder if that leaves it empty); True if there was one."""
+    if isinstance(lake, S3Lake):
+        return objectstore.delete_object(lake, part_parts(table, keys))
     path = part_path(lake, table, keys)
     try:
         path.unlink()
@@ -155,8 +176,10 @@ def _prune_empty(folder: Path, stop: Path) -> None:
         folder = folder.parent
 
 
-def read_part(lake: Path, table: str, keys: Mapping[str, object]) -> pa.Table | None:
+def read_part(lake: Lake, table: str, keys: Mapping[str, object]) -> pa.Table | None:
     """One partition's file, or None if the partition holds none."""
+    if isinstance(lake, S3Lake):
+        return objectstore.read_table(lake, part_parts(table, keys))
     path = part_path(lake, table, keys)
     try:
         return pq.read_table(path)
@@ -164,8 +187,32 @@ def read_part(lake: Path, table: str, keys: Mapping[str, object]) -> pa.Table | 
         return None
 
 
-def check_writable(lake: Path) -> None:
+def part_size(lake: Lake, table: str, keys: Mapping[str, object]) -> int | None:
+    """The size in bytes of a partition's file, or None if it has none."""
+    if isinstance(lake, S3Lake):
+        return objectstore.object_size(lake, part_parts(table, keys))
+    try:
+        return part_path(lake, table, keys).stat().st_size
+    except FileNotFoundError:
+        return None
+
+
+def read_part_metadata(lake: Lake, table: str, keys: Mapping[str, object]) -> dict[bytes, bytes] | None:
+    """A partition file's key-value metadata (from its footer only), or None if it has no readable file."""
+    if isinstance(lake, S3Lake):
+        schema = objectstore.read_schema(lake, part_parts(table, keys))
+        return None if schema is None else dict(schema.metadata or {})
+    try:
+        return dict(pq.read_schema(part_path(lake, table, keys)).metadata or {})
+    except (FileNotFoundError, OSError):
+        return None
+
+
+def check_writable(lake: Lake) -> None:
     """Fail early, with a sentence an engineer can act on, when the lake cannot be written."""
+    if isinstance(lake, S3Lake):
+        objectstore.check_writable(lake)
+        return
     lake = Path(lake)
     try:
         lake.mkdir(parents=True, exist_ok=True)
@@ -187,12 +234,17 @@ def check_writable(lake: Path) -> None:
 
 
 @contextlib.contextmanager
-def campaign_lock(lake: Path, campaign: str) -> Iterator[None]:
+def campaign_lock(lake: Lake, campaign: str) -> Iterator[None]:
     """Hold the lake's lock for one campaign; a second ingest of it fails instead of interleaving.
 
     ``flock`` is released by the kernel when the process dies, so a killed ingest never leaves a
-    stale lock behind. Other campaigns use other lock files: they ingest concurrently.
+    stale lock behind. Other campaigns use other lock files: they ingest concurrently. On object
+    storage the lock is a lease object (``lake.lease``).
     """
+    if isinstance(lake, S3Lake):
+        with campaign_lease(lake, campaign):
+            yield
+        return
     folder = Path(lake) / LOCK_DIR
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"campaign={campaign}.lock"
@@ -210,9 +262,11 @@ def campaign_lock(lake: Path, campaign: str) -> Iterator[None]:
         os.close(fd)
 
 
-def list_partitions(lake: Path, table: str, campaign: str) -> list[dict[str, str]]:
+def list_partitions(lake: Lake, table: str, campaign: str) -> list[dict[str, str]]:
     """The key values of every partition folder of one campaign in a table (files or not)."""
     spec = table_spec(table)
+    if isinstance(lake, S3Lake):
+        return objectstore.list_partitions(lake, table, campaign, spec.keys[1:])
     root = Path(lake) / table / f"campaign={campaign}"
     if not root.is_dir():
         return []
@@ -232,11 +286,14 @@ def list_partitions(lake: Path, table: str, campaign: str) -> list[dict[str, str
     return found
 
 
-def remove_temp_files(lake: Path, campaign: str) -> int:
+def remove_temp_files(lake: Lake, campaign: str) -> int:
     """Delete temporary files a killed ingest left in this campaign's partitions.
 
     Only the ingest's own tables: another step (featurize) may be writing its table right now.
+    Object storage has none: a part is one PUT to its final key.
     """
+    if isinstance(lake, S3Lake):
+        return 0
     removed = 0
     for table in INGEST_TABLES:
         root = Path(lake) / table / f"campaign={campaign}"

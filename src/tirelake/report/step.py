@@ -17,6 +17,7 @@ from pathlib import Path
 import polars as pl
 
 from tirelake.errors import BadInputError
+from tirelake.lake.location import Lake, S3Lake
 from tirelake.report import figures
 from tirelake.report.table import champions, load_rows, markdown, metrics_document
 
@@ -30,8 +31,13 @@ class Report:
     plots: list[Path]
 
 
-def _revolutions(lake: Path | None, campaign: str, n_points: int) -> pl.DataFrame | None:
-    if lake is None or not (lake / "revolutions").is_dir():
+def _revolutions(lake: Lake | None, campaign: str, n_points: int) -> pl.DataFrame | None:
+    if lake is None:
+        return None
+    if isinstance(lake, S3Lake):
+        if not lake.list_folders("revolutions"):
+            return None
+    elif not (lake / "revolutions").is_dir():
         return None
     from tirelake.features.table import register_revolutions
     from tirelake.lake.scan import scan_table
@@ -44,7 +50,7 @@ def _revolutions(lake: Path | None, campaign: str, n_points: int) -> pl.DataFram
 def build_report(
     models_dir: Path,
     out_dir: Path,
-    lake: Path | None = None,
+    lake: Lake | None = None,
     *,
     champion_protocol: str = "grouped",
     n_points: int = 71,
