@@ -11,7 +11,9 @@ seeded (identical) fits, with CPU seconds alongside: the 2-core machine is share
 is what other jobs do not inflate.
 
 Targets (issue 5): NN and RF under 1 % of the paper's training time for the same data size, the
-RNN under 2 %, with the same or better test NRMS. Two comparisons in the same process:
+RNN under 2 %, with the same or better test NRMS. For the networks the time their validation NRMS
+took to first reach the paper's NRMS is reported too (``seconds_to_paper_nrms``): the defaults
+train on to a lower error than the paper's. Two comparisons in the same process:
 
 * scikit-learn's ``MLPRegressor`` of the same shape (10, 5, logistic), same scaled inputs, trained
   until it reaches our NN's validation NRMS (adam by epochs, lbfgs by chunks of iterations; only
@@ -128,7 +130,39 @@ def bench_method(table: Any, force: str, method: str, repeat: int) -> tuple[dict
             "meets_time_target": ratio < TARGET_PERCENT[method],
             "meets_nrms": fold.test_nrms <= p_nrms,
         }
+        row |= _time_to_paper_nrms(model, ds.y[fold.val_index], p_nrms, min(walls), p_seconds, method)
     return row, ds, result
+
+
+def _time_to_paper_nrms(
+    model: Any, y_val: np.ndarray, paper_nrms: float, fit_seconds: float, paper_seconds: float, method: str
+) -> dict[str, Any]:
+    """When an iterative estimator's validation NRMS first reached the paper's test NRMS.
+
+    Our defaults train on well past the paper's accuracy (early stopping waits for the validation
+    error to stop improving); this is the time the same or better NRMS took. The NN's epochs all
+    cost the same (one full-batch step and one validation pass), so its time is the fit's time
+    pro rata; the RNN records the seconds of each epoch. Not for RF (not iterative).
+    """
+    history = getattr(model, "history_", None)
+    if not history or "val_mse_scaled" not in history:
+        return {}
+    curve = _val_nrms_curve(history["val_mse_scaled"], model.scaler_, y_val)
+    reached = np.flatnonzero(curve <= paper_nrms)
+    if not reached.size:
+        return {"epochs_to_paper_nrms": None, "seconds_to_paper_nrms": None}
+    epoch = int(reached[0])
+    if "seconds" in history:
+        seconds = float(history["seconds"][epoch])
+    else:
+        seconds = fit_seconds * (epoch + 1) / len(curve)
+    percent = 100.0 * seconds / paper_seconds
+    return {
+        "epochs_to_paper_nrms": epoch + 1,
+        "seconds_to_paper_nrms": seconds,
+        "time_to_paper_nrms_percent_of_paper": percent,
+        "meets_time_target_at_paper_nrms": percent < TARGET_PERCENT[method],
+    }
 
 
 def bench_mlp(ds: Any, fold: Any, target_val_nrms: float, our_seconds: float, cap_s: float) -> dict[str, Any]:
@@ -283,6 +317,11 @@ def main() -> None:
             "results": rows,
             "all_time_targets_met": all(r["meets_time_target"] for r in targets),
             "all_nrms_same_or_better": all(r["meets_nrms"] for r in targets),
+            "time_to_paper_nrms": {
+                f"{r['force']}-{r['method']}": r.get("time_to_paper_nrms_percent_of_paper")
+                for r in targets
+                if "epochs_to_paper_nrms" in r
+            },
             "mlp_regressor": mlp,
             "rnn_paper_vs_default": rnn,
         },
