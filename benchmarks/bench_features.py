@@ -9,7 +9,9 @@ segment geometry (those are per run, not per revolution), so both must give the 
 windows; the benchmark checks they do (to a fraction of an ADC step: the segment filter equals the
 whole-signal one to ~1e-4 g inside its margin) before it reports the ratio.
 
-Targets (issue 4): at least 20 M raw time samples per second, and at least 20 × the loop.
+Targets (issue 4): at least 20 M raw time samples per second, and at least 20 × the loop, both
+judged on one thread (``fast_seconds``: the algorithm against the loop, core for core). Two
+threads and two forked processes over the runs are reported beside it.
 Samples are counted per time sample (one sample of ax, ay, az, encoder and index); channel-samples
 (× 5) are reported too.
 
@@ -20,9 +22,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +126,36 @@ def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+_RUNS: list[RunSignals] = []  # the forked workers' copy of the runs (no pickling of the signals)
+
+
+def _located_share(share: tuple[int, int]) -> int:
+    """Every ``step``-th run from ``first`` through ``locate_patches``, in a worker process."""
+    first, step = share
+    params = FeatureParams()
+    return sum(locate_patches(r, params, workers=1).size for r in _RUNS[first::step])
+
+
+def time_processes(runs: list[RunSignals], repeat: int, processes: int = 2) -> float | None:
+    """Best wall time of the runs split over ``processes`` forked workers (None without fork).
+
+    Threads do not help here: the per-run work is many numpy calls on arrays of a few hundred
+    values, each holding the GIL for most of its time; processes do not share it.
+    """
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    _RUNS[:] = runs
+    try:
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(processes, mp_context=context) as pool:
+            shares = [(k, processes) for k in range(processes)]
+            list(pool.map(_located_share, shares))  # warm the workers (filter designs, FFT plans)
+            best, _ = timed(lambda: list(pool.map(_located_share, shares)), repeat)
+    finally:
+        _RUNS.clear()
+    return best
+
+
 def compare(fast: list, slow: list) -> dict[str, float]:
     """Largest differences between the two over every passage both found."""
     worst = {"windows_g": 0.0, "b_c_d_samples": 0.0, "passages_fast": 0, "passages_loop": 0}
@@ -169,6 +202,7 @@ def main() -> None:
 
     t_fast, fast = timed(fast_all, args.repeat)
     t_threads, _ = timed(fast_threads, args.repeat)
+    t_processes = time_processes(runs, args.repeat)
     t_loop, slow = timed(lambda: [loop_run(r, params) for r in runs], 2)
     cpu_fast, _ = cpu_timed(fast_all, args.repeat)
     cpu_loop, _ = cpu_timed(lambda: [loop_run(r, params) for r in runs], 1)
@@ -190,6 +224,9 @@ def main() -> None:
         "loop_samples_per_s": samples / t_loop,
         "speedup_vs_loop": t_loop / t_fast,
         "speedup_vs_loop_2_threads": t_loop / t_threads,
+        "fast_2_processes_seconds": t_processes,
+        "fast_2_processes_samples_per_s": samples / t_processes if t_processes else None,
+        "speedup_vs_loop_2_processes": t_loop / t_processes if t_processes else None,
         "fast_cpu_seconds": cpu_fast,
         "loop_cpu_seconds": cpu_loop,
         "speedup_vs_loop_cpu_time": cpu_loop / cpu_fast,
