@@ -46,6 +46,7 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str
     params["train"]["methods"] = ["nn", "rf"]
     params["train"]["rf"] = {"n_estimators": 20}
     params["train"]["nn"] = {"max_epochs": 400}
+    params["train"]["n_splits"] = 5  # every protocol, fewer folds: the test is of the pipeline
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     env = {
         **os.environ,

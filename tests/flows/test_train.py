@@ -44,6 +44,7 @@ def test_every_force_and_method_is_tracked_registered_and_reproducible(
 
     methods = ["nn", "rf", "rnn", "gbm", "physics"]
     params = _params(methods)
+    params["train"]["n_splits"] = 5  # every protocol still runs; 14 fits per model instead of 24
     results = train_all(smoke_lake, ["Fx", "Fy", "Fz"], methods, out_root=tmp_path / "models", params=params)
     assert len(results) == 15
     client = MlflowClient(mlflow_store, registry_uri=mlflow_store)
