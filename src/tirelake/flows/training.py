@@ -60,26 +60,34 @@ def revolutions_for(lake: Lake, campaign: str | None, n_points: int) -> tuple[pl
     from tirelake.lake.scan import scan_table
 
     lake = as_lake(lake)
-    if isinstance(lake, S3Lake):
-        return _object_store_revolutions(lake, campaign, n_points)
-    folder = lake / "revolutions"
-    campaigns = sorted(p.name.split("=", 1)[1] for p in folder.glob("campaign=*")) if folder.is_dir() else []
-    if not campaigns:
-        raise BadInputError(f"{lake}: the lake has no revolutions table; run `tirelake featurize` first")
-    if campaign is None:
-        if len(campaigns) > 1:
-            raise BadInputError(
-                f"{lake}: the lake holds campaigns {', '.join(campaigns)}; choose one with --campaign"
-            )
-        campaign = campaigns[0]
-    if campaign not in campaigns:
-        raise BadInputError(
-            f"{lake}: no revolutions of campaign '{campaign}' (there are: {', '.join(campaigns)})"
-        )
+    campaign = _pick_campaign(lake, _revolution_campaigns(lake), campaign)
     register_revolutions(n_points)
     table = scan_table(lake, "revolutions", campaign=campaign).collect()
-    parts = sorted((folder / f"campaign={campaign}").rglob("*.parquet"))
-    return table, campaign, tracking.files_hash(parts)[:16]
+    return table, campaign, _revolutions_hash(lake, campaign)
+
+
+def _revolution_campaigns(lake: Lake) -> list[str]:
+    """The campaigns with a revolutions partition, sorted."""
+    if isinstance(lake, S3Lake):
+        from tirelake.lake.location import check_reachable
+
+        check_reachable(lake)
+        folders = lake.list_folders("revolutions")
+    else:
+        folder = lake / "revolutions"
+        folders = [p.name for p in folder.glob("campaign=*")] if folder.is_dir() else []
+    return sorted(f.split("=", 1)[1] for f in folders if f.startswith("campaign="))
+
+
+def _revolutions_hash(lake: Lake, campaign: str) -> str:
+    """The content hash of one campaign's revolutions files (16 hex digits)."""
+    if isinstance(lake, S3Lake):
+        from tirelake.lake import objectstore
+
+        keys = [k for k in lake.list_keys("revolutions", f"campaign={campaign}") if k.endswith(".parquet")]
+        return objectstore.files_hash(lake, keys)[:16]
+    parts = sorted((lake / "revolutions" / f"campaign={campaign}").rglob("*.parquet"))
+    return tracking.files_hash(parts)[:16]
 
 
 def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> str:
@@ -96,23 +104,6 @@ def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> st
             f"{lake}: no revolutions of campaign '{campaign}' (there are: {', '.join(campaigns)})"
         )
     return campaign
-
-
-def _object_store_revolutions(
-    lake: S3Lake, campaign: str | None, n_points: int
-) -> tuple[pl.DataFrame, str, str]:
-    from tirelake.features.table import register_revolutions
-    from tirelake.lake import objectstore
-    from tirelake.lake.location import check_reachable
-    from tirelake.lake.scan import scan_table
-
-    check_reachable(lake)
-    found = [f.split("=", 1)[1] for f in lake.list_folders("revolutions") if f.startswith("campaign=")]
-    campaign = _pick_campaign(lake, sorted(found), campaign)
-    register_revolutions(n_points)
-    table = scan_table(lake, "revolutions", campaign=campaign).collect()
-    parts = [k for k in lake.list_keys("revolutions", f"campaign={campaign}") if k.endswith(".parquet")]
-    return table, campaign, objectstore.files_hash(lake, parts)[:16]
 
 
 def _window_points(params: dict[str, Any]) -> int:
