@@ -7,9 +7,10 @@ they would put every resampled point up to a count and a sample off, and at 90 k
 a constant rate, so a least-squares line through ``count + 0.5`` (the middle of each count's
 interval) against the sample number recovers the angle to a few hundredths of a count.
 
-The fits are done for many spans at once (one row per span), with no loop: the same code serves
-the index pulses (where each revolution starts) and the contact patches (where the window is
-resampled). A row whose counts run backwards or jump is reported as a glitch.
+The fits are done for many spans at once (one row per span, one compiled loop over them:
+``kernels.line_fits``): the same code serves the index pulses (where each revolution starts) and
+the contact patches (where the window is resampled). A row whose counts run backwards or jump is
+reported as a glitch.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from tirelake.features.kernels import line_fits
 
 
 @dataclass(frozen=True)
@@ -59,26 +62,19 @@ def fit_lines(
     if centres.size == 0:
         empty = np.zeros(0)
         return LineFits(centres, empty, empty, np.zeros(0, dtype=bool))
-    lags = np.arange(-half_width, half_width + 1, stride, dtype=np.int64)
-    span = int(lags[-1] - lags[0])
-    # Spans reaching past the recording are shifted inside it: x then differs from ``lags`` by a
+    lag0 = -half_width
+    m = (2 * half_width) // stride + 1  # the lags lag0, lag0 + stride, … up to +half_width
+    span = (m - 1) * stride
+    # Spans reaching past the recording are shifted inside it: x then differs from the lags by a
     # constant per row, which leaves the slope unchanged and moves the intercept by rate · shift.
-    lo = np.minimum(np.maximum(centres + lags[0], 0), max(n - 1 - span, 0))  # np.clip costs 15 µs
-    shift = (lo - centres - lags[0]).astype(np.float64)
-    counts = encoder[lo[:, None] + (lags - lags[0])[None, :]]
-    reference = counts[:, 0].astype(np.int64)
-    values = (counts - counts[:, :1]).astype(np.float64)
-    dx = (lags - lags.mean()).astype(np.float64)
-    v_mean = values @ np.full(lags.size, 1.0 / lags.size)
-    rate = (values @ dx) / float(dx @ dx)
-    offset = reference + v_mean - rate * (float(lags.mean()) + shift) + 0.5
+    lo = np.minimum(np.maximum(centres + lag0, 0), max(n - 1 - span, 0))  # np.clip costs 15 µs
+    counts = np.ascontiguousarray(encoder)
+    if span >= n:  # a span longer than the recording: its last count repeats
+        counts = np.concatenate([counts, np.full(span, counts[-1], dtype=counts.dtype)])
+    offset, rate, worst, backwards = line_fits(counts, lo, centres, m, stride, lag0)
     if tolerance_counts is None:
         tolerance_counts = 2.0 + 2.0 * float(np.median(np.abs(rate)))
-    values -= v_mean[:, None]
-    values -= rate[:, None] * dx[None, :]
-    np.abs(values, out=values)
-    glitch = values.max(axis=1) > tolerance_counts
-    glitch |= (np.diff(counts, axis=1) < 0).any(axis=1)
+    glitch = backwards | (worst > tolerance_counts)
     return LineFits(centres, offset, rate, glitch)
 
 

@@ -1,19 +1,22 @@
 """The hot path: from one run's raw arrays to one resampled window per contact-patch passage.
 
-Nothing here loops over revolutions. The shape of the computation:
+Nothing here loops over revolutions in Python. The shape of the computation:
 
 1. revolutions from the index and counts (``revolutions.build_revolution_grid``);
 2. the run's patch phase from a synchronous average (``patch.patch_phase``), hence the sample of
    every passage of the patch centre (one ``searchsorted`` over the counts);
 3. one fixed-length segment per passage, long enough for the B/D search and the window plus the
-   low-pass's margin on both sides, gathered for the three axes into a (3, passages, length)
-   array — only about a third of the recording at 30 km/h is ever filtered;
-4. the 400 Hz zero-phase low-pass of all segments as one batch of FFTs
+   low-pass's margin on both sides, gathered for each axis into a (passages, length) array —
+   only about a third of the recording at 30 km/h is ever filtered;
+4. the 400 Hz zero-phase low-pass of each axis's segments as one batch of FFTs
    (``filters.lowpass_segments``; equal to the whole-signal ``sosfiltfilt`` inside the margin);
-5. B and D from vectorised argmax/argmin with parabolic refinement, C their midpoint;
+5. B and D from each row's extremes with parabolic refinement, C their midpoint;
 6. a line through the encoder counts around each passage (``encoder.fit_lines``) turns C into an
    angle and the window's angles (C ± 17.5° every 0.5°) into fractional samples; the three axes
    are read there by linear interpolation, all windows at once.
+
+The loops numpy cannot do without a dozen passes per row (line fits, row extremes, the windows'
+interpolation, the synchronous average) are compiled with numba (``features.kernels``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from tirelake.errors import TirelakeError
 from tirelake.features.encoder import fit_lines
 from tirelake.features.filters import kernel_reach, lowpass_segments, segment_length
 from tirelake.features.inputs import RunSignals
+from tirelake.features.kernels import read_windows
 from tirelake.features.params import FeatureParams
 from tirelake.features.patch import (
     NO_PHASE,
@@ -38,6 +42,7 @@ from tirelake.features.patch import (
 )
 from tirelake.features.quality import sample_quality
 from tirelake.features.revolutions import ENCODER_GLITCH, RevolutionGrid, build_revolution_grid
+from tirelake.features.views import stretches
 from tirelake.lake.schemas import Q_NAN
 
 
@@ -125,30 +130,27 @@ def plan_segments(signals: RunSignals, grid: RevolutionGrid, params: FeaturePara
     return SegmentPlan(length, length // 2, margin, search, valid, reach, samples_per_deg)
 
 
-def _rows(x: np.ndarray, length: int) -> np.ndarray:
-    """All ``length``-long windows of ``x`` as rows of a strided view (no copy, ~1 µs to make)."""
-    x = np.ascontiguousarray(x)
-    return np.ndarray(
-        (x.shape[0] - length + 1, length), dtype=x.dtype, buffer=x, strides=(x.itemsize, x.itemsize)
-    )
+def _gather(
+    x: np.ndarray, starts: np.ndarray, length: int, edge: np.ndarray, outside: float | None = None
+) -> np.ndarray:
+    """Rows ``x[start : start + length]``. The ``edge`` rows reach past the recording: there they
+    repeat its first or last value, or hold ``outside`` when given.
 
-
-def _gather(x: np.ndarray, starts: np.ndarray, length: int, inside: slice, out: np.ndarray) -> None:
-    """Rows ``x[start : start + length]``; rows outside ``inside`` may reach past the ends (clipped)."""
-    if inside.stop > inside.start:
-        out[inside] = _rows(x, length)[starts[inside]]  # one row copy each
-    edge = np.r_[0 : inside.start, inside.stop : starts.shape[0]]
+    One row copy each from a strided view, straight into the new array: assigning into a
+    preallocated one would copy every row twice.
+    """
+    n = x.shape[0]
+    if n < length:  # a recording shorter than one segment: every row reaches past it
+        out, edge = np.empty((starts.shape[0], length), dtype=x.dtype), np.arange(starts.shape[0])
+    else:
+        out = stretches(x, length)[np.minimum(np.maximum(starts, 0), n - length)]
     if edge.size:
-        cols = np.clip(starts[edge, None] + np.arange(length)[None, :], 0, x.shape[0] - 1)
-        out[edge] = x[cols]
-
-
-def _overlap(starts: np.ndarray, length: int) -> int:
-    """How many earlier segments can still cover a sample (0 when segments do not overlap)."""
-    if starts.size < 2:
-        return 0
-    gap = int(np.min(np.diff(starts)))
-    return max(0, math.ceil(length / max(gap, 1)) - 1)
+        cols = starts[edge, None] + np.arange(length)[None, :]
+        values = x[np.clip(cols, 0, n - 1)]
+        if outside is not None:
+            values[(cols < 0) | (cols >= n)] = outside
+        out[edge] = values
+    return out
 
 
 @dataclass(frozen=True)
@@ -160,24 +162,11 @@ class _BadSamples:
     bits: np.ndarray  # its quality bits
 
     @classmethod
-    def find(cls, quality: np.ndarray, starts: np.ndarray, length: int) -> _BadSamples:
-        quality = np.asarray(quality, dtype=np.uint8)
-        where = np.flatnonzero(quality.view(np.bool_))
-        last = np.searchsorted(starts, where, side="right") - 1  # the latest segment starting before it
-        rows, cols, bits = [], [], []
-        for back in range(_overlap(starts, length) + 1):  # segments overlap only for very wide windows
-            row = last - back
-            col = where - starts[np.maximum(row, 0)]
-            inside = (row >= 0) & (col < length)
-            rows.append(row[inside])
-            cols.append(col[inside])
-            bits.append(quality[where[inside]])
-        return cls(np.concatenate(rows), np.concatenate(cols), np.concatenate(bits))
-
-    @classmethod
     def from_segments(cls, segments_quality: np.ndarray) -> _BadSamples:
-        row, col = np.nonzero(segments_quality)
-        return cls(row, col, segments_quality[row, col])
+        """From the quality bits gathered like the segments (rows × columns, uint8)."""
+        where = np.flatnonzero(segments_quality.view(np.bool_))  # a bool view: ten times faster
+        row, col = np.divmod(where, segments_quality.shape[1])
+        return cls(row, col, segments_quality.reshape(-1)[where])
 
     def span_bits(self, rows: int, first: np.ndarray, last: np.ndarray) -> np.ndarray:
         """OR of the bits of the bad samples within ``first … last`` (columns) of each row."""
@@ -234,9 +223,6 @@ def locate_patches(
     length = plan.length
     starts = centres - plan.half
     at_edge = (starts < 0) | (starts + length > n)
-    inside_rows = np.flatnonzero(~at_edge)
-    inside = slice(int(inside_rows[0]), int(inside_rows[-1]) + 1) if inside_rows.size else slice(0, 0)
-
     # Encoder lines around each passage: the angle of C and of every window point.
     stride = max(1, (2 * plan.valid + 1) // 64)
     lines = fit_lines(encoder, centres, plan.valid, stride, params.index_tolerance_counts + 2.0 * grid.rate)
@@ -245,19 +231,24 @@ def locate_patches(
 
     filtered = None
     if phase.found:
-        raw = np.empty((3, p, length), dtype=np.float32)
-        for axis, x in enumerate((signals.ax, signals.ay, signals.az)):
-            _gather(np.asarray(x, dtype=np.float32), starts, length, inside, raw[axis])
-        if signals.quality is not None:
-            bad = _BadSamples.find(signals.quality, starts, length)
+        edge = np.flatnonzero(at_edge)
+        raw = [
+            _gather(np.asarray(x, dtype=np.float32), starts, length, edge)
+            for x in (signals.ax, signals.ay, signals.az)
+        ]
+        if signals.quality is not None:  # the ingest's bits; nothing outside the recording is bad
+            quality = np.asarray(signals.quality, dtype=np.uint8)
+            bad = _BadSamples.from_segments(_gather(quality, starts, length, edge, outside=0))
         else:
             bad = _BadSamples.from_segments(sample_quality(raw[0], raw[1], raw[2], signals.range_g))
         nan_rows = np.unique(bad.row[(bad.bits & Q_NAN) != 0])
         if nan_rows.size:  # one NaN would spread over its whole segment through the FFT
-            raw[:, nan_rows] = np.nan_to_num(raw[:, nan_rows], nan=0.0)
-        filtered = lowpass_segments(
-            raw, signals.sample_rate_hz, params.cutoff_hz, params.filter_order, workers
-        )
+            for segments in raw:
+                segments[nan_rows] = np.nan_to_num(segments[nan_rows], nan=0.0)
+        filtered = [
+            lowpass_segments(segments, signals.sample_rate_hz, params.cutoff_hz, params.filter_order, workers)
+            for segments in raw
+        ]
         ext = find_extremes(filtered[0], plan.half, plan.search, phase.polarity, samples_per_deg, params)
         problem = ext.problem
         b_sample, d_sample = starts + ext.b_col, starts + ext.d_col
@@ -279,13 +270,13 @@ def locate_patches(
     theta_d = lines.offset + lines.rate * (d_sample - centres)
     theta_c = np.where(problem == 0, 0.5 * (theta_b + theta_d), targets)
     revolution = grid.revolution_of(theta_c)
-    if revolution.size > 1 and np.any(np.diff(revolution) <= 0):
+    if revolution.size > 1 and (revolution[1:] <= revolution[:-1]).any():
         # C sits on the index and wobbles across it: number the passages by their nominal counts.
         revolution = grid.revolution_of(targets)
     start_counts = grid.start_counts(revolution)
     to_deg = 360.0 / cpr
 
-    offsets = np.asarray(params.offsets_deg()) / to_deg  # counts from C
+    offsets = params.offsets_deg() / to_deg  # counts from C
     positions = centres[:, None] + (theta_c - lines.offset)[:, None] / rate[:, None] + offsets / rate[:, None]
     cols = positions - starts[:, None]
     within = (cols[:, 0] >= plan.margin) & (cols[:, -1] <= length - 1 - plan.margin)
@@ -293,18 +284,7 @@ def locate_patches(
     found = problem == 0
     windows = np.full((3, p, n_points), np.nan, dtype=np.float32)
     if filtered is not None and found.any():
-        rows = np.flatnonzero(found)
-        c = cols[rows]
-        i0 = c.astype(np.int64)  # cols are positive: truncation is floor
-        frac = (c - i0).astype(np.float32).ravel()
-        at = (rows[:, None] * length + i0).ravel()
-        for axis in range(3):  # 1-D gathers: several times faster than one 2-D fancy index
-            flat = filtered[axis].reshape(-1)
-            lo, hi = flat[at], flat[at + 1]
-            hi -= lo
-            hi *= frac
-            hi += lo
-            windows[axis, rows] = hi.reshape(rows.size, n_points)
+        read_windows(filtered[0], filtered[1], filtered[2], cols, np.flatnonzero(found), windows)
 
     if bad.row.size:
         first = np.floor(np.nan_to_num(cols[:, 0], nan=0.0)).astype(np.int64) - plan.reach

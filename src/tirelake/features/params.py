@@ -16,6 +16,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from tirelake.errors import BadInputError
 
 # Bumped whenever the same lake and the same knobs would give a different revolutions table.
@@ -83,10 +85,10 @@ class FeatureParams:
     def half_window_deg(self) -> float:
         return self.window_deg / 2.0
 
-    def offsets_deg(self) -> list[float]:
-        """The window's angles from C, A first: -17.5, -17.0, …, +17.5 for the paper."""
+    def offsets_deg(self) -> np.ndarray:
+        """The window's angles from C, A first: -17.5, -17.0, …, +17.5 for the paper (float64)."""
         n = self.n_points
-        return [(k - (n - 1) / 2.0) * self.step_deg for k in range(n)]
+        return (np.arange(n) - (n - 1) / 2.0) * self.step_deg
 
     def fingerprint(self) -> str:
         doc = {k: v for k, v in dataclasses.asdict(self).items() if k != "workers"}

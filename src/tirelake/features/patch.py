@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tirelake.features.kernels import angle_bins, bin_means, row_extremes
 from tirelake.features.params import FeatureParams
 
 PHASE_BINS = 360  # one-degree bins of the synchronous average
@@ -80,28 +81,18 @@ def patch_phase(
     stride = max(1, int(turn / (1.5 * PHASE_BINS)))  # about 1.5 samples per bin and turn
     firsts = (np.arange(_CHUNKS) * (max(n - chunk, 0) // max(_CHUNKS - 1, 1))).astype(np.int64)
     picks = (firsts[:, None] + np.arange(0, chunk, stride)[None, :]).ravel()
-    values = ax[picks].astype(np.float64)
-    turns = encoder[picks] * (1.0 / cpr)  # revolutions; the fraction is the angle
-    bins = ((turns - np.floor(turns)) * PHASE_BINS).astype(np.int64)
-    np.minimum(bins, PHASE_BINS - 1, out=bins)
-    ok = (np.abs(values) < 0.9 * range_g) & (values != 0.0)  # NaN compares False: left out too
-    if quality is not None:
-        ok &= np.asarray(quality)[picks] == 0
-    counts = np.bincount(bins, weights=ok, minlength=PHASE_BINS)
+    flags = np.zeros(0, np.uint8) if quality is None else np.asarray(quality, dtype=np.uint8)
+    values, bins, ok = angle_bins(ax, encoder, flags, picks, cpr, PHASE_BINS, float(range_g))
+    counts, mean = bin_means(values, bins, ok, PHASE_BINS)
     if np.count_nonzero(counts) < PHASE_BINS // 2:
         return PatchPhase(False, 0.0, 1, 0.0, "too few valid samples for the synchronous average")
-    mean = np.bincount(bins, weights=np.where(ok, values, 0.0), minlength=PHASE_BINS) / np.maximum(
-        counts, 1.0
-    )
     # second pass without the outliers of the first (robust to spikes the checks above let through)
     residual = np.abs(values - mean[bins])
-    typical = np.partition(residual[ok], residual[ok].size // 2)[residual[ok].size // 2] if ok.any() else 0.0
+    kept = residual[ok]
+    typical = np.partition(kept, kept.size // 2)[kept.size // 2] if kept.size else 0.0
     floor = 0.25 * float(mean.max() - mean.min())  # a clean signal has almost no spread within a bin
     ok &= residual <= max(8.0 * typical, floor)
-    counts = np.bincount(bins, weights=ok, minlength=PHASE_BINS)
-    mean = np.bincount(bins, weights=np.where(ok, values, 0.0), minlength=PHASE_BINS) / np.maximum(
-        counts, 1.0
-    )
+    counts, mean = bin_means(values, bins, ok, PHASE_BINS)
     empty = counts == 0
     if empty.any():  # circular interpolation over bins no sample fell in
         filled = np.flatnonzero(~empty)
@@ -180,8 +171,7 @@ def find_extremes(
     lo, hi = centre_col - search_cols, centre_col + search_cols + 1
     region = filtered_ax[:, lo:hi]
     rows, length = filtered_ax.shape
-    i_max = np.argmax(region, axis=1)
-    i_min = np.argmin(region, axis=1)
+    i_max, i_min = row_extremes(filtered_ax, lo, hi)
     problem = np.zeros(rows, dtype=np.uint8)
     last = hi - lo - 1
     problem[(i_max == 0) | (i_max == last) | (i_min == 0) | (i_min == last)] |= AT_SEARCH_EDGE
@@ -190,10 +180,10 @@ def find_extremes(
     cols_b, cols_d = lo + i_b, lo + i_d
     flat = filtered_ax.reshape(-1)
     base = np.arange(rows, dtype=np.int64)[:, None] * length + _NEIGHBOURS
-    yb = flat[base + cols_b[:, None]]  # the extreme and its two neighbours, one gather per edge
-    yd = flat[base + cols_d[:, None]]
-    db, vb = _parabola(yb[:, 0], yb[:, 1], yb[:, 2])
-    dd, vd = _parabola(yd[:, 0], yd[:, 1], yd[:, 2])
+    # each extreme and its two neighbours, B's rows then D's, as three contiguous columns
+    y = flat[(np.concatenate([base + cols_b[:, None], base + cols_d[:, None]])).T]
+    delta, value = _parabola(y[0], y[1], y[2])
+    db, dd, vb, vd = delta[:rows], delta[rows:], value[:rows], value[rows:]
     b_col, d_col = cols_b + db, cols_d + dd
     span_deg = (d_col - b_col) / samples_per_deg
     problem[(span_deg < params.min_patch_deg) | (span_deg > params.max_patch_deg)] |= SPAN

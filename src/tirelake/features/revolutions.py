@@ -31,6 +31,7 @@ import numpy as np
 
 from tirelake.features.encoder import fit_lines
 from tirelake.features.params import FeatureParams
+from tirelake.features.views import stretches
 
 MISSING_INDEX = 1
 EXTRA_INDEX = 2
@@ -81,7 +82,8 @@ class RevolutionGrid:
 
     def rates(self) -> np.ndarray:
         """Counts per sample of each complete revolution."""
-        return np.diff(self.boundary_counts) / np.maximum(np.diff(self.boundary_samples), 1e-9)
+        c, s = self.boundary_counts, self.boundary_samples
+        return (c[1:] - c[:-1]) / np.maximum(s[1:] - s[:-1], 1e-9)  # np.diff costs 8 µs a call
 
     def irregular_bits(self, revolution: np.ndarray) -> np.ndarray:
         """The irregular bits of each revolution (0 for the incomplete first and last)."""
@@ -99,7 +101,10 @@ def index_pulses(index: np.ndarray) -> np.ndarray:
     on = np.flatnonzero(index.view(np.bool_) if index.dtype.itemsize == 1 else index)
     if on.size == 0:
         return on.astype(np.int64)
-    return on[np.concatenate([[True], np.diff(on) > 1])].astype(np.int64)
+    rising = np.empty(on.size, dtype=bool)
+    rising[0] = True
+    np.greater(on[1:] - on[:-1], 1, out=rising[1:])
+    return on[rising].astype(np.int64)
 
 
 def _median(values: np.ndarray) -> float:
@@ -115,7 +120,7 @@ def _centre(values: np.ndarray, tolerance: float) -> float:
     where the median is not (a steady speed samples only a few phases of the index's sample interval)."""
     middle = _median(values)
     near = values[np.abs(values - middle) <= tolerance]
-    return float(near.mean()) if near.size else middle
+    return float(near.sum() / near.size) if near.size else middle  # np.mean's checks cost 10 µs
 
 
 def _pieces(wrapped: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
@@ -124,10 +129,13 @@ def _pieces(wrapped: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarr
     A stretch ends where the count jumps (an encoder that lost counts for good starts a new one);
     stretches shorter than ``_MIN_PIECE`` pulses are stray pulses, not the index.
     """
-    jumps = np.abs(np.diff(wrapped)) > tolerance
+    jumps = np.abs(wrapped[1:] - wrapped[:-1]) > tolerance
     if not jumps.any():  # the usual case: one stretch, the whole run
-        reference = np.full(wrapped.shape, _centre(wrapped, tolerance))
-        return reference, np.full(wrapped.shape, wrapped.size >= _MIN_PIECE)
+        reference = np.empty_like(wrapped)
+        reference.fill(_centre(wrapped, tolerance))  # np.full costs 5 µs more
+        valid = np.empty(wrapped.shape, dtype=bool)
+        valid.fill(wrapped.size >= _MIN_PIECE)
+        return reference, valid
     cut = np.concatenate([[0], np.cumsum(jumps)])
     reference = np.empty_like(wrapped)
     valid = np.zeros(wrapped.shape, dtype=bool)
@@ -146,8 +154,7 @@ def _rolling_median(values: np.ndarray, width: int) -> np.ndarray:
         return values
     half = width // 2
     padded = np.concatenate([np.full(half, values[0]), values, np.full(half, values[-1])])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
-    return np.partition(windows, half, axis=1)[:, half]
+    return np.partition(stretches(padded, width), half, axis=1)[:, half]
 
 
 def build_revolution_grid(
@@ -176,7 +183,7 @@ def build_revolution_grid(
 
     counts_b, samples_b = snapped[valid], samples[valid]
     stray: list[float] = [] if valid.all() else [float(p) for p in pulses[~valid]]
-    if counts_b.size > 1 and np.any(np.diff(counts_b) < 0.5 * cpr):  # duplicates: keep the first
+    if counts_b.size > 1 and (counts_b[1:] - counts_b[:-1] < 0.5 * cpr).any():  # duplicates: keep the first
         keep = [0]
         for k in range(1, counts_b.size):  # only reached when the index misbehaves
             if counts_b[k] - counts_b[keep[-1]] >= 0.5 * cpr:
@@ -203,7 +210,7 @@ def build_revolution_grid(
         for side in (where - 1, where):  # the revolutions on both sides of the pulse
             inside = (side >= 0) & (side < k - 1)
             irregular[side[inside]] |= ENCODER_GLITCH
-    rates = np.diff(counts_all) / np.diff(samples_all)
+    rates = (counts_all[1:] - counts_all[:-1]) / (samples_all[1:] - samples_all[:-1])
     width = min(params.speed_neighbours, rates.size if rates.size % 2 else rates.size - 1)
     if width >= 3:
         typical = _rolling_median(rates, width)
@@ -219,9 +226,10 @@ def _fill_gaps(
     A gap of T turns between two pulses gets T − 1 inferred boundaries, ``cpr`` counts apart, at
     samples spaced evenly in between (the speed is constant over a few revolutions).
     """
-    turns = np.maximum(np.rint(np.diff(counts) / cpr), 1).astype(np.int64)
-    error_per_gap = np.diff(counts) - turns * cpr
-    if np.all(turns == 1):
+    gaps = counts[1:] - counts[:-1]
+    turns = np.maximum(np.rint(gaps / cpr), 1).astype(np.int64)
+    error_per_gap = gaps - turns * cpr
+    if (turns == 1).all():
         return counts, samples, np.zeros(counts.size, dtype=bool), error_per_gap
     gap = np.repeat(np.arange(turns.size), turns)  # the gap each revolution lies in
     step = np.arange(gap.size) - np.repeat(np.cumsum(turns) - turns, turns)  # 0 … T − 1 within it
