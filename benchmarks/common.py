@@ -26,6 +26,7 @@ def machine() -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "machine": platform.machine(),
         "numpy": np.__version__,
+        "load_average": list(os.getloadavg()),  # a busy machine inflates every wall time
     }
 
 
