@@ -7,9 +7,9 @@ costing tens of µs of call and loop overhead for a few kB of data: the line fit
 tenth of a run's featurize time. Written as one loop over the rows they cost a few µs.
 
 Every kernel here computes exactly what its numpy caller documents (the tests compare them with
-the straightforward numpy or scalar version), releases the GIL (``nogil``) so threads featurizing
-runs side by side really run in parallel, and is compiled once per machine (``cache=True``: the
-machine code is kept beside this file, or in ``NUMBA_CACHE_DIR``).
+the straightforward numpy or scalar version), releases the GIL (``nogil``) so that threads
+featurizing runs side by side can overlap in it, and is compiled once per machine (``cache=True``:
+the machine code is kept beside this file, or in ``NUMBA_CACHE_DIR``; about 3 s the first time).
 """
 
 from __future__ import annotations
