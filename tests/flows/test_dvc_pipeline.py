@@ -83,6 +83,24 @@ def test_repro_writes_the_table_figures_and_metrics(clone: tuple[Path, dict[str,
     assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
 
 
+def test_byte_code_and_compiled_kernels_do_not_change_a_stage(clone: tuple[Path, dict[str, str]]) -> None:
+    """Python's byte code and numba's kernel cache land in ``__pycache__`` beside the sources DVC
+    hashes as stage dependencies; ``.dvcignore`` must keep them out, or every run dirties them."""
+    repo, env = clone
+    written = []
+    for package in ("features", "models"):
+        cache = repo / "src" / "tirelake" / package / "__pycache__"
+        cache.mkdir(exist_ok=True)
+        for name in ("kernels.line_fits-21.py311.nbi", "kernels.cpython-311.pyc"):
+            (cache / name).write_bytes(os.urandom(64))
+            written.append(cache / name)
+    try:
+        assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
+    finally:
+        for path in written:
+            path.unlink()
+
+
 def test_a_forest_parameter_reruns_only_the_forest_and_the_report(clone: tuple[Path, dict[str, str]]) -> None:
     repo, env = clone
     params = yaml.safe_load((repo / "params.yaml").read_text())
