@@ -92,7 +92,7 @@ def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray
     plan = plan_segments(signals, grid, params)
     n = signals.n_samples
     reach = math.ceil((params.half_window_deg + params.recentre_deg) * plan.samples_per_deg)
-    offsets = np.asarray(params.offsets_deg()) * cpr / 360.0
+    offsets = params.offsets_deg() * cpr / 360.0
     stride = max(1, (2 * plan.valid + 1) // 64)
     out: dict[str, list] = {"c": [], "b": [], "d": [], "win": []}
     for target in passage_counts(phase, float(encoder[0]), float(encoder[-1]), cpr):
@@ -139,8 +139,9 @@ def _located_share(share: tuple[int, int]) -> int:
 def time_processes(runs: list[RunSignals], repeat: int, processes: int = 2) -> float | None:
     """Best wall time of the runs split over ``processes`` forked workers (None without fork).
 
-    Threads do not help here: the per-run work is many numpy calls on arrays of a few hundred
-    values, each holding the GIL for most of its time; processes do not share it.
+    Threads help little here (1.1 ×): most of the per-run work that is left is numpy calls on
+    arrays of a few hundred values, each holding the GIL for most of its time; processes do not
+    share it.
     """
     if "fork" not in multiprocessing.get_all_start_methods():
         return None

@@ -31,6 +31,7 @@ from tirelake.features.encoder import fit_lines
 from tirelake.features.filters import kernel_reach, lowpass_segments, segment_length
 from tirelake.features.inputs import RunSignals
 from tirelake.features.kernels import read_windows
+from tirelake.features.medians import nan_median
 from tirelake.features.params import FeatureParams
 from tirelake.features.patch import (
     NO_PHASE,
@@ -176,19 +177,6 @@ class _BadSamples:
         return out
 
 
-def _nan_median(values: np.ndarray) -> float:
-    """``np.nanmedian`` of a 1-D array, by partition: a fifth of its cost on a run's few hundred values."""
-    values = values[~np.isnan(values)]
-    n = values.size
-    if n == 0:
-        return math.nan
-    k = n // 2
-    if n % 2:
-        return float(np.partition(values, k)[k])
-    part = np.partition(values, (k - 1, k))
-    return float(0.5 * (part[k - 1] + part[k]))
-
-
 def locate_patches(
     signals: RunSignals, params: FeatureParams | None = None, workers: int | None = None
 ) -> Patches:
@@ -262,7 +250,8 @@ def locate_patches(
     # C against the run's own median offset from the coarse phase (the synchronous average may
     # sit a degree or two off when the run mixes loads); NaN is off too
     offset_deg = (c_sample - centres) / samples_per_deg
-    typical = _nan_median(offset_deg[problem == 0]) if np.any(problem == 0) else 0.0
+    usable = offset_deg[problem == 0]
+    typical = nan_median(usable) if usable.size else 0.0
     off = ~(np.abs(offset_deg - typical) <= params.recentre_deg)
     problem[off] |= OFF_CENTRE
 

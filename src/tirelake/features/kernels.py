@@ -39,10 +39,11 @@ def line_fits(
     rate = np.empty(rows)
     worst_residual = np.empty(rows)
     backwards = np.zeros(rows, dtype=np.bool_)
-    lag_mean = lag0 + 0.5 * stride * (m - 1)
+    half_span = 0.5 * stride * (m - 1)  # the lags' mean is lag0 + half_span; dx_j = stride·j − half_span
+    lag_mean = lag0 + half_span
     sxx = 0.0
     for j in range(m):
-        dx = stride * j - 0.5 * stride * (m - 1)
+        dx = stride * j - half_span
         sxx += dx * dx
     for i in range(rows):
         first = lo[i]
@@ -57,13 +58,13 @@ def line_fits(
             previous = count
             v = float(count - reference)
             s0 += v
-            s1 += v * (stride * j - 0.5 * stride * (m - 1))
+            s1 += v * (stride * j - half_span)
         mean = s0 / m
         slope = s1 / sxx
         worst = 0.0
         for j in range(m):
             v = float(encoder[first + stride * j] - reference)
-            r = abs(v - mean - slope * (stride * j - 0.5 * stride * (m - 1)))
+            r = abs(v - mean - slope * (stride * j - half_span))
             worst = max(worst, r)
         shift = float(first - centres[i] - lag0)
         offset[i] = reference + mean - slope * (lag_mean + shift) + 0.5

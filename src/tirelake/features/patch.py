@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tirelake.features.kernels import angle_bins, bin_means, row_extremes
+from tirelake.features.medians import upper_median
 from tirelake.features.params import FeatureParams
 
 PHASE_BINS = 360  # one-degree bins of the synchronous average
@@ -88,8 +89,7 @@ def patch_phase(
         return PatchPhase(False, 0.0, 1, 0.0, "too few valid samples for the synchronous average")
     # second pass without the outliers of the first (robust to spikes the checks above let through)
     residual = np.abs(values - mean[bins])
-    kept = residual[ok]
-    typical = np.partition(kept, kept.size // 2)[kept.size // 2] if kept.size else 0.0
+    typical = upper_median(residual[ok])
     floor = 0.25 * float(mean.max() - mean.min())  # a clean signal has almost no spread within a bin
     ok &= residual <= max(8.0 * typical, floor)
     counts, mean = bin_means(values, bins, ok, PHASE_BINS)
@@ -97,15 +97,14 @@ def patch_phase(
     if empty.any():  # circular interpolation over bins no sample fell in
         filled = np.flatnonzero(~empty)
         mean[empty] = np.interp(np.flatnonzero(empty), filled, mean[filled], period=PHASE_BINS)
-    half = PHASE_BINS // 2
-    mean -= np.partition(mean, half)[half]
+    mean -= upper_median(mean)
     hi, lo = int(np.argmax(mean)), int(np.argmin(mean))
     forward = (lo - hi) % PHASE_BINS  # bins from the maximum on to the minimum
     polarity, first, span_bins = (
         (1, hi, forward) if forward <= PHASE_BINS // 2 else (-1, lo, PHASE_BINS - forward)
     )
     span_deg = span_bins * 360.0 / PHASE_BINS
-    spread = 1.4826 * float(np.partition(np.abs(mean), half)[half])
+    spread = 1.4826 * upper_median(np.abs(mean))
     centre = ((first + 0.5 + span_bins / 2.0) % PHASE_BINS) * cpr / PHASE_BINS
     if not params.min_patch_deg <= span_deg <= params.max_patch_deg:
         return PatchPhase(False, centre, polarity, span_deg, f"its extremes lie {span_deg:.0f}° apart")
@@ -135,14 +134,6 @@ class Extremes:
     b_value: np.ndarray  # the low-passed circumferential acceleration at B and D (g)
     d_value: np.ndarray
     problem: np.ndarray  # uint8 bits of the module's problem constants; 0 = found
-
-
-def _median(values: np.ndarray) -> float:
-    """Median (upper, for an even count) by partition: np.median's checks cost more than the work here."""
-    if values.size == 0:
-        return 0.0
-    k = values.size // 2
-    return float(np.partition(values, k)[k])
 
 
 def _parabola(y0: np.ndarray, y1: np.ndarray, y2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -189,8 +180,8 @@ def find_extremes(
     problem[(span_deg < params.min_patch_deg) | (span_deg > params.max_patch_deg)] |= SPAN
     base = 0.5 * (region[:, 0] + region[:, -1])
     height_b, height_d = polarity * (vb - base), polarity * (base - vd)  # both positive for a patch
-    typical_b = _median(height_b)
-    typical_d = _median(height_d)
+    typical_b = upper_median(height_b)
+    typical_d = upper_median(height_d)
     weak = (height_b <= params.min_peak_fraction * max(typical_b, 0.0)) | (
         height_d <= params.min_peak_fraction * max(typical_d, 0.0)
     )

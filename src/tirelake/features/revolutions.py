@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tirelake.features.encoder import fit_lines
+from tirelake.features.medians import upper_median
 from tirelake.features.params import FeatureParams
 from tirelake.features.views import stretches
 
@@ -107,18 +108,10 @@ def index_pulses(index: np.ndarray) -> np.ndarray:
     return on[rising].astype(np.int64)
 
 
-def _median(values: np.ndarray) -> float:
-    """Median (upper, for an even count) by partition: cheaper than np.median on short arrays."""
-    if values.size == 0:
-        return 0.0
-    k = values.size // 2
-    return float(np.partition(values, k)[k])
-
-
 def _centre(values: np.ndarray, tolerance: float) -> float:
     """Mean of the values within ``tolerance`` of their median: robust to stray pulses, and unbiased
     where the median is not (a steady speed samples only a few phases of the index's sample interval)."""
-    middle = _median(values)
+    middle = upper_median(values)
     near = values[np.abs(values - middle) <= tolerance]
     return float(near.sum() / near.size) if near.size else middle  # np.mean's checks cost 10 µs
 
@@ -144,12 +137,12 @@ def _pieces(wrapped: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarr
         reference[members] = _centre(wrapped[members], tolerance)
         valid[members] = np.count_nonzero(members) >= _MIN_PIECE
     if not valid.any() and wrapped.size:  # too few pulses for stretches: trust the median
-        reference[:] = _median(wrapped)
+        reference[:] = upper_median(wrapped)
         valid = np.abs(wrapped - reference) <= tolerance
     return reference, valid
 
 
-def _rolling_median(values: np.ndarray, width: int) -> np.ndarray:
+def _rollingupper_median(values: np.ndarray, width: int) -> np.ndarray:
     if values.size == 0:
         return values
     half = width // 2
@@ -169,7 +162,7 @@ def build_revolution_grid(
     half = min(half, max(1, n // 4))
     tolerance = params.index_tolerance_counts + 2.0 * mean_rate
     fits = fit_lines(encoder, pulses, half, tolerance_counts=tolerance)
-    rate = _median(fits.rate) if pulses.size else mean_rate
+    rate = upper_median(fits.rate) if pulses.size else mean_rate
     theta = fits.offset - 0.5 * fits.rate  # the count half a sample before each pulse
 
     residue = np.mod(theta, cpr)
@@ -213,7 +206,7 @@ def build_revolution_grid(
     rates = (counts_all[1:] - counts_all[:-1]) / (samples_all[1:] - samples_all[:-1])
     width = min(params.speed_neighbours, rates.size if rates.size % 2 else rates.size - 1)
     if width >= 3:
-        typical = _rolling_median(rates, width)
+        typical = _rollingupper_median(rates, width)
         irregular[np.abs(rates / typical - 1.0) > params.speed_jump] |= SPEED_JUMP
     return RevolutionGrid(cpr, counts_all, samples_all, inferred, irregular, rate, int(pulses.size))
 

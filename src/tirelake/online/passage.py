@@ -192,7 +192,7 @@ def plan_for(rate: float, config: StreamConfig) -> OnlinePlan:
     valid = math.ceil(max(p.search_deg, p.half_window_deg + p.recentre_deg) * samples_per_deg) + 2
     reach_window = math.ceil((p.half_window_deg + p.recentre_deg) * samples_per_deg)
     stride = max(1, (2 * valid + 1) // 64)
-    offsets = np.asarray(p.offsets_deg()) * (config.counts_per_rev / 360.0)
+    offsets = p.offsets_deg() * (config.counts_per_rev / 360.0)
     if config.filter == "causal":
         tail = causal_reach(fs, cut, order, float(p.flag_reach))
         length = 2 * valid + 1 + tail
