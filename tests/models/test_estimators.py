@@ -173,15 +173,20 @@ def test_factory_checks_the_dataset_shape(fitted):
     assert make_estimator("physics", dataset=ds_rows).axes == ("ax", "az")
 
 
-def test_numpy_and_torch_engines_follow_the_same_trajectory():
-    """The fast numpy engine applies torch.optim.Rprop's update: same weights, epoch after epoch."""
-    from tirelake.models.nn import RpropNetRegressor
-
+def _rprop_problem() -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(2)
     X = rng.random((300, 30), dtype=np.float32)
-    y = np.sin(3 * X[:, 0]) + X[:, 1] * X[:, 2]
+    return X, np.sin(3 * X[:, 0]) + X[:, 1] * X[:, 2]
+
+
+@pytest.mark.parametrize("variant", ["irprop+", "irprop-"])
+def test_numpy_and_torch_engines_follow_the_same_trajectory(variant):
+    """The fast numpy engine applies torch.optim.Rprop's update (iRprop−, and iRprop+ built on it)."""
+    from tirelake.models.nn import RpropNetRegressor
+
+    X, y = _rprop_problem()
     fits = {
-        engine: RpropNetRegressor(max_epochs=60, patience=10**6, tol=0.0, engine=engine).fit(
+        engine: RpropNetRegressor(max_epochs=60, patience=10**6, tol=0.0, variant=variant, engine=engine).fit(
             X[:240], y[:240], X[240:], y[240:]
         )
         for engine in ("numpy", "torch")
@@ -193,3 +198,89 @@ def test_numpy_and_torch_engines_follow_the_same_trajectory():
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
     with pytest.raises(BadInputError, match="engine"):
         RpropNetRegressor(engine="cuda", max_epochs=1).fit(X, y)
+    with pytest.raises(BadInputError, match="Rprop variant"):
+        RpropNetRegressor(variant="rprop", max_epochs=1).fit(X, y)
+
+
+def test_irprop_plus_matches_the_published_rule_weight_by_weight():
+    """iRprop+ (Igel & Hüsken 2000) written out per weight on autograd gradients: same training.
+
+    The rule: g·g_prev > 0 grows the step (×1.2, at most 50) and steps against the sign of g;
+    g·g_prev < 0 shrinks it (×0.5, at least 1e-6), takes the last step back only if the error
+    rose, and forgets g; g·g_prev = 0 steps with the step size unchanged. The backtracking is
+    what separates it from iRprop−, so the two variants must part ways on this problem.
+    """
+    import torch
+
+    from tirelake.models.nn import RpropNetRegressor
+
+    X, y = _rprop_problem()
+    epochs = 40
+    fits = {
+        variant: RpropNetRegressor(max_epochs=epochs, patience=10**6, tol=0.0, variant=variant).fit(
+            X[:240], y[:240], X[240:], y[240:]
+        )
+        for variant in ("irprop+", "irprop-")
+    }
+    scaler = fits["irprop+"].scaler_
+    xs, ys = (torch.from_numpy(a) for a in (scaler.transform_x(X[:240]), scaler.transform_y(y[:240])))
+    xv, yv = (torch.from_numpy(a) for a in (scaler.transform_x(X[240:]), scaler.transform_y(y[240:])))
+
+    def mse(w: list[torch.Tensor], x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        h = x.T
+        for k in (0, 2):
+            h = torch.sigmoid(w[k] @ h + w[k + 1])
+        return torch.mean(((w[4] @ h + w[5])[0] - target) ** 2)
+
+    w = [torch.from_numpy(a.copy()) for a in RpropNetRegressor()._init_weights(X.shape[1])]
+    n = sum(p.numel() for p in w)
+    step, prev_g, last = [0.05] * n, [0.0] * n, [0.0] * n
+    prev_loss, val_curve = float("inf"), []
+    for _ in range(epochs):
+        params = [p.clone().requires_grad_() for p in w]
+        loss = mse(params, xs, ys)
+        flat_g = torch.cat([g.ravel() for g in torch.autograd.grad(loss, params)]).tolist()
+        flat_w = torch.cat([p.ravel() for p in w]).tolist()
+        rose = loss.item() > prev_loss
+        for i, g in enumerate(flat_g):
+            if g * prev_g[i] < 0:
+                step[i] = max(step[i] * 0.5, 1e-6)
+                last[i] = -last[i] if rose else 0.0
+                prev_g[i] = 0.0
+            else:
+                if g * prev_g[i] > 0:
+                    step[i] = min(step[i] * 1.2, 50.0)
+                last[i] = -float(np.sign(g)) * step[i]
+                prev_g[i] = g
+            flat_w[i] += last[i]
+        prev_loss = loss.item()
+        ends = np.cumsum([p.numel() for p in w])
+        w = [torch.tensor(flat_w[e - p.numel() : e]).reshape(p.shape) for e, p in zip(ends, w, strict=True)]
+        val_curve.append(float(mse(w, xv, yv)))
+
+    np.testing.assert_allclose(fits["irprop+"].history_["val_mse_scaled"], val_curve, rtol=1e-3)
+    minus_curve = fits["irprop-"].history_["val_mse_scaled"]
+    assert np.max(np.abs(minus_curve / np.asarray(val_curve) - 1.0)) > 1e-2
+
+
+def test_the_fit_clock_starts_after_torch_is_loaded():
+    """A process's first torch optimizer imports torch._dynamo (seconds): setup, not training.
+
+    In a fresh interpreter, a one-epoch RNN fit on a tiny set takes milliseconds of learning;
+    the import lands in ``setup_seconds_``, so it must dwarf ``fit_seconds_`` there.
+    """
+    import subprocess
+    import sys
+
+    script = """
+import sys, numpy as np
+from tirelake.models.rnn import RecurrentRegressor
+assert "torch._dynamo" not in sys.modules
+X = np.random.default_rng(0).random((40, 10, 6), dtype=np.float32)
+est = RecurrentRegressor(max_epochs=1).fit(X, X[:, -1, 0])
+assert "torch._dynamo" in sys.modules
+print(est.setup_seconds_, est.fit_seconds_)
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    setup, fit = map(float, out.stdout.split())
+    assert setup > 3 * fit, (setup, fit)

@@ -10,7 +10,10 @@ learning step, here once:
 * fits the min-max scaler of inputs and target on the training ``X, y`` only (``scaler_``) and
   applies it to the validation split and to whatever is predicted later;
 * times the learning step (``fit_seconds_``, wall: the number the paper's Table 2 reports;
-  ``fit_cpu_seconds_``, the process's CPU time, which other jobs on the machine do not inflate);
+  ``fit_cpu_seconds_``, the process's CPU time, which other jobs on the machine do not inflate),
+  after loading the training framework (``_load_framework``, timed apart as ``setup_seconds_``):
+  the first torch optimizer of a process imports torch's compiler stack (``torch._dynamo``,
+  about 1.7 s here), a once-per-process cost that says nothing about the estimator;
 * given no validation split, estimators that need one for early stopping carve it from the
   training data themselves (``validation_fraction``, seeded by ``random_state``).
 
@@ -63,6 +66,14 @@ def carve_validation(n: int, fraction: float, random_state: int | None) -> tuple
     order = rng.permutation(n)
     n_val = max(1, round(n * fraction)) if n > 1 else 0
     return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def load_torch(optimizers: bool = True) -> None:
+    """Import torch, and with ``optimizers`` the compiler stack its first optimizer imports."""
+    import torch
+
+    if optimizers:
+        import torch._dynamo  # noqa: F401  (torch.optim's add_param_group imports it on first use)
 
 
 @contextmanager
@@ -129,6 +140,9 @@ class ForceEstimator(RegressorMixin, BaseEstimator):
         yvs = self.scaler_.transform_y(y_val) if y_val is not None else None
         self.n_train_ = int(X.shape[0])
         self.n_val_ = 0 if X_val is None else int(X_val.shape[0])
+        start = time.perf_counter()
+        self._load_framework()
+        self.setup_seconds_ = time.perf_counter() - start
         start, cpu = time.perf_counter(), time.process_time()
         self._fit_scaled(Xs, ys, Xvs, yvs)
         self.fit_seconds_ = time.perf_counter() - start
@@ -146,6 +160,9 @@ class ForceEstimator(RegressorMixin, BaseEstimator):
                 f"the model was fitted on {self.input_shape_}"
             )
         return self.scaler_.inverse_y(self._predict_scaled(self.scaler_.transform_x(X)))
+
+    def _load_framework(self) -> None:
+        """Import what the learning step needs, before its clock starts (once per process)."""
 
     # Subclasses implement these two on min-max scaled float32 data.
     def _fit_scaled(

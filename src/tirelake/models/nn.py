@@ -14,8 +14,10 @@ What makes it fast here (the paper: 1500 s for Fz on a laptop):
   of vectorised operations on one array;
 * the batch stored feature-major (features × samples) so both big products, W₁·Xᵀ forward and
   δ₁·X backward, run in the BLAS's fast layout;
-* an epoch is exactly one step plus a validation forward pass; the best weights are copied only
-  when the validation error improves.
+* an epoch is one forward pass over the training and validation columns together (the
+  validation error of the weights the last update produced, and the training error the next
+  update starts from, are errors of the same weights) and one backward pass and update; the best
+  weights are copied only when the validation error improves.
 
 Two engines compute the same thing. ``engine="torch"`` updates the weights with
 ``torch.optim.Rprop``; ``engine="numpy"`` (the default) applies the identical update rule to numpy
@@ -25,17 +27,25 @@ microseconds more, so the numpy engine trains 1.7–3.3x faster per epoch (measu
 5.7 ms, Fy 0.9 vs 1.6 ms, Fx 0.22 vs 0.68 ms). A test checks that both engines follow the same
 trajectory from the same initial weights.
 
-Rprop variant: torch's (iRprop−: a sign change halves the step and skips that update, no
-weight backtracking); R's ``neuralnet``, which the paper's group used, defaults to Rprop+ with
-backtracking. Step bounds 1e-6…50, factors 0.5 / 1.2.
+Rprop variant (``variant``): iRprop+ by default (Igel & Hüsken 2000). Where a weight's gradient
+changes sign, its step halves, its gradient is forgotten for one epoch, and, if the training
+error rose, its last step is taken back. R's ``neuralnet``, which the paper's group used,
+defaults to Rprop+, which backtracks on every sign change; iRprop+ backtracks only when the
+error rose. ``"irprop-"`` is torch's ``torch.optim.Rprop``: it halves the step and skips the
+update, and never backtracks. Step bounds 1e-6…50, factors 0.5 / 1.2. On the demo campaign's
+paper split, iRprop+ has a validation NRMS of 2.48 % on Fy after 1000 epochs, where iRprop− has
+2.63 % after 3000; on Fz it is a little slower in the first thousand epochs (0.58 against 0.56 %)
+and ends lower.
 
 Early stopping: an epoch counts as progress when the validation MSE drops by at least ``tol``
-(relative, 0.5 %) below the last progress; training stops ``patience`` (300) epochs after the
+(relative, 1 %) below the last progress; training stops ``patience`` (150) epochs after the
 last progress, or at ``max_epochs`` (5000), and keeps the weights of the best validation epoch
 (the paper stops "on the validation split"). Rprop on this loss has long shallow tails: the
-tolerance stops it where further epochs buy hundredths of a percent of NRMS. Initial step 0.05
-rather than torch's 0.01: over three seeds on the paper-sized synthetic data it reached the same
-or lower validation error in fewer epochs (Fz 0.73–0.78 %, Fy 3.7–4.4 %).
+tolerance stops it where further epochs buy hundredths of a percent of NRMS. Over five split
+seeds of the demo campaign, against iRprop− stopped at 0.5 % / 300 epochs, the median test
+NRMS moved from 0.55 to 0.56 % (Fz), from 2.42 to 2.51 % (Fy) and from 4.98 to 3.65 % (Fx),
+in 0.4–0.5x the time. Initial step 0.05 rather than torch's 0.01: over three seeds on the
+paper-sized synthetic data it reached the same or lower validation error in fewer epochs.
 
 The fitted model keeps numpy weights only and predicts with numpy (no torch at inference).
 """
@@ -48,7 +58,13 @@ from typing import Any
 import numpy as np
 
 from tirelake.errors import BadInputError
-from tirelake.models.base import ForceEstimator, blas_threads, carve_validation, torch_threads
+from tirelake.models.base import (
+    ForceEstimator,
+    blas_threads,
+    carve_validation,
+    load_torch,
+    torch_threads,
+)
 
 
 def _sigmoid(z: np.ndarray) -> np.ndarray:
@@ -76,13 +92,10 @@ def _forward(params: list[Any], xt: Any) -> list[Any]:
     return acts
 
 
-def _gradient(params: list[Any], grads: list[Any], xt: Any, x: Any, yt: Any) -> Any:
-    """Write the MSE gradient into ``grads`` (torch) by explicit back-propagation; return the loss."""
+def _backward(params: list[Any], grads: list[Any], acts: list[Any], x: Any, err: Any) -> None:
+    """Write the MSE gradient into ``grads`` (torch) by explicit back-propagation of ``err``."""
     import torch
 
-    acts = _forward(params, xt)
-    err = acts[-1] - yt
-    loss = torch.mean(err**2)
     delta = err * (2.0 / err.shape[1])
     for k in range(len(params) - 2, -1, -2):
         inp = acts[k // 2]
@@ -93,11 +106,25 @@ def _gradient(params: list[Any], grads: list[Any], xt: Any, x: Any, yt: Any) -> 
         torch.sum(delta, dim=1, keepdim=True, out=grads[k + 1])
         if k > 0:
             delta = torch.mm(params[k].T, delta) * inp * (1.0 - inp)
-    return loss
+
+
+def _gradient(params: list[Any], grads: list[Any], xt: Any, x: Any, yt: Any) -> Any:
+    """Write the MSE gradient into ``grads`` (torch); return the loss."""
+    import torch
+
+    acts = _forward(params, xt)
+    err = acts[-1] - yt
+    _backward(params, grads, acts, x, err)
+    return torch.mean(err**2)
 
 
 class _TorchEngine:
-    """Gradients in torch, the update by ``torch.optim.Rprop`` on the flat parameter."""
+    """Gradients in torch, the update by ``torch.optim.Rprop`` on the flat parameter.
+
+    Both engines make one forward pass per epoch over the training *and* validation columns
+    (``forward``): the validation error of the weights an update produced is computed together
+    with the next update's training error, at the same weights, in one product.
+    """
 
     def __init__(
         self,
@@ -110,15 +137,15 @@ class _TorchEngine:
     ):
         import torch
 
+        self.n = X.shape[0]
         self.shapes = [w.shape for w in init]
         self.flat = torch.nn.Parameter(torch.from_numpy(np.concatenate([w.ravel() for w in init])))
         self.flat.grad = torch.zeros_like(self.flat)
         self.params = _views(self.flat.data, self.shapes)
         self.grads = _views(self.flat.grad, self.shapes)
-        self.xt = torch.from_numpy(np.ascontiguousarray(X.T))  # feature-major: W @ Xᵀ
+        self.xt = torch.from_numpy(np.ascontiguousarray(np.concatenate([X, X_val]).T))  # W @ Xᵀ
         self.x = torch.from_numpy(np.ascontiguousarray(X))  # sample-major: δ @ X
-        self.xvt = torch.from_numpy(np.ascontiguousarray(X_val.T))
-        self.yt, self.yvt = torch.from_numpy(y)[None, :], torch.from_numpy(y_val)[None, :]
+        self.targets = torch.from_numpy(np.concatenate([y, y_val]).astype(np.float32))[None, :]
         self.opt = torch.optim.Rprop(
             [self.flat],
             lr=est.initial_step,
@@ -128,16 +155,35 @@ class _TorchEngine:
         )
         self._no_grad = torch.no_grad()
         self._no_grad.__enter__()
+        self.backtrack = est.variant == "irprop+"
+        self.last_update = torch.zeros_like(self.flat.data)
+        self.loss, self.prev_loss = float("inf"), float("inf")
 
-    def step(self) -> float:
-        loss = _gradient(self.params, self.grads, self.xt, self.x, self.yt)
-        self.opt.step()
-        return float(loss)
-
-    def val_mse(self) -> float:
+    def forward(self) -> tuple[float, float]:
         import torch
 
-        return float(torch.mean((_forward(self.params, self.xvt)[-1] - self.yvt) ** 2))
+        n = self.n
+        self.acts = _forward(self.params, self.xt)
+        err = self.acts[-1] - self.targets
+        self.err = err[:, :n]
+        self.loss = float(torch.mean(self.err**2))
+        return self.loss, float(torch.mean(err[:, n:] ** 2))
+
+    def update(self) -> None:
+        n = self.n
+        _backward(self.params, self.grads, [a[:, :n] for a in self.acts], self.x, self.err)
+        if not self.backtrack:
+            self.opt.step()
+            return
+        # iRprop+ around torch's iRprop−: torch skips the flipped weights' step; take theirs back.
+        state = self.opt.state.get(self.flat)
+        flipped = self.flat.grad * state["prev"] < 0 if state else None
+        before = self.flat.data.clone()
+        self.opt.step()
+        if flipped is not None and self.loss > self.prev_loss:
+            self.flat.data[flipped] -= self.last_update[flipped]
+        self.last_update = self.flat.data - before
+        self.prev_loss = self.loss
 
     def snapshot(self) -> np.ndarray:
         return self.flat.detach().numpy().copy()
@@ -147,7 +193,7 @@ class _TorchEngine:
 
 
 class _NumpyEngine:
-    """The same network and the same iRprop− update on numpy arrays, in preallocated buffers."""
+    """The same network and the same Rprop updates on numpy arrays, in preallocated buffers."""
 
     def __init__(
         self,
@@ -160,74 +206,85 @@ class _NumpyEngine:
     ):
         import torch
 
+        self.n = n = X.shape[0]
         self.shapes = [w.shape for w in init]
         self.flat = np.concatenate([w.ravel() for w in init]).astype(np.float32)
         self.grad = np.zeros_like(self.flat)
         self.params = _views(self.flat, self.shapes)
         self.grads = _views(self.grad, self.shapes)
-        self.xt, self.x = np.ascontiguousarray(X.T), np.ascontiguousarray(X)
-        self.xvt = np.ascontiguousarray(X_val.T)
-        self.y, self.y_val = y[None, :].astype(np.float32), y_val[None, :].astype(np.float32)
+        self.xt = np.ascontiguousarray(np.concatenate([X, X_val]).T)  # train, then validation
+        self.x = np.ascontiguousarray(X)
+        self.targets = np.concatenate([y, y_val])[None, :].astype(np.float32)
         units = [w.shape[0] for w in init[::2]]
-        self.acts = [np.empty((u, X.shape[0]), np.float32) for u in units]
-        self.vacts = [np.empty((u, X_val.shape[0]), np.float32) for u in units]
+        self.acts = [np.empty((u, self.xt.shape[1]), np.float32) for u in units]
+        self.train_acts = [a[:, :n] for a in self.acts]
         # torch's vectorised logistic, in place on the numpy buffers (shared memory, no copies):
         # 3x faster than numpy's tanh / scipy's expit on these arrays.
         self._t = [torch.from_numpy(a) for a in self.acts[:-1]]
-        self._vt = [torch.from_numpy(a) for a in self.vacts[:-1]]
         self.lo, self.hi = (np.float32(v) for v in est.step_sizes)
         self.eta_minus, self.eta_plus = (np.float32(v) for v in est.etas)
         self.step_size = np.full_like(self.flat, est.initial_step)
         self.prev = np.zeros_like(self.flat)
         self.sign = np.empty_like(self.flat)
         self.factor = np.empty_like(self.flat)
-        self.scale = np.float32(2.0 / X.shape[0])
+        self.scale = np.float32(2.0 / n)
+        self.backtrack = est.variant == "irprop+"
+        self.steps = np.zeros_like(self.flat)
+        self.last_update = np.zeros_like(self.flat)
+        self.loss, self.prev_loss = np.inf, np.inf
 
-    def _forward(self, xt: np.ndarray, acts: list[np.ndarray], tensors: list[Any]) -> np.ndarray:
+    def forward(self) -> tuple[float, float]:
         import torch
 
-        h = xt
-        for k, a in enumerate(acts):
+        h = self.xt
+        for k, a in enumerate(self.acts):
             np.matmul(self.params[2 * k], h, out=a)
             np.add(a, self.params[2 * k + 1], out=a)
-            if k < len(tensors):
-                torch.sigmoid(tensors[k], out=tensors[k])
+            if k < len(self._t):
+                torch.sigmoid(self._t[k], out=self._t[k])
             h = a
-        return acts[-1]
+        err = self.acts[-1]
+        err -= self.targets  # the output buffer now holds the error
+        sq = err * err
+        n = self.n
+        self.loss = float(np.mean(sq[:, :n]))
+        return self.loss, float(np.mean(sq[:, n:]))
 
-    def step(self) -> float:
-        out = self._forward(self.xt, self.acts, self._t)
-        out -= self.y
-        loss = float(np.mean(out * out))
-        delta = out * self.scale
+    def update(self) -> None:
+        delta = self.train_acts[-1] * self.scale
         for layer in range(len(self.acts) - 1, -1, -1):
             k = 2 * layer
             if layer == 0:
                 np.matmul(delta, self.x, out=self.grads[0])
             else:
-                inp = self.acts[layer - 1]
-                np.matmul(delta, inp.T, out=self.grads[k])
+                np.matmul(delta, self.train_acts[layer - 1].T, out=self.grads[k])
             self.grads[k + 1][:, 0] = delta.sum(axis=1)
             if layer > 0:
-                inp = self.acts[layer - 1]
+                inp = self.train_acts[layer - 1]
                 delta = self.params[k].T @ delta
                 delta *= inp
                 delta *= 1.0 - inp
         # iRprop−, exactly as torch.optim.Rprop: grow / shrink each step by the sign of g·g_prev.
         np.multiply(self.grad, self.prev, out=self.sign)
+        flipped = self.sign < 0
         self.factor.fill(1.0)
         self.factor[self.sign > 0] = self.eta_plus
-        self.factor[self.sign < 0] = self.eta_minus
+        self.factor[flipped] = self.eta_minus
         self.step_size *= self.factor
         np.clip(self.step_size, self.lo, self.hi, out=self.step_size)
-        self.grad[self.sign < 0] = 0.0
-        self.flat -= np.sign(self.grad) * self.step_size
+        self.grad[flipped] = 0.0
+        step = self.steps
+        np.sign(self.grad, out=step)
+        step *= self.step_size
+        np.negative(step, out=step)
+        if self.backtrack:
+            # iRprop+: where the gradient flipped and the error rose, take the last step back.
+            if self.loss > self.prev_loss:
+                step[flipped] = -self.last_update[flipped]
+            self.last_update, self.steps = step, self.last_update
+            self.prev_loss = self.loss
+        self.flat += step
         self.prev[:] = self.grad
-        return loss
-
-    def val_mse(self) -> float:
-        out = self._forward(self.xvt, self.vacts, self._vt) - self.y_val
-        return float(np.mean(out * out))
 
     def snapshot(self) -> np.ndarray:
         return self.flat.copy()
@@ -237,6 +294,7 @@ class _NumpyEngine:
 
 
 ENGINES: dict[str, Any] = {"numpy": _NumpyEngine, "torch": _TorchEngine}
+VARIANTS = ("irprop+", "irprop-")
 
 
 class RpropNetRegressor(ForceEstimator):
@@ -249,11 +307,12 @@ class RpropNetRegressor(ForceEstimator):
         self,
         hidden: tuple[int, ...] = (10, 5),
         max_epochs: int = 5000,
-        patience: int = 300,
-        tol: float = 0.005,
+        patience: int = 150,
+        tol: float = 0.01,
         initial_step: float = 0.05,
         etas: tuple[float, float] = (0.5, 1.2),
         step_sizes: tuple[float, float] = (1e-6, 50.0),
+        variant: str = "irprop+",
         engine: str = "numpy",
         validation_fraction: float = 0.15,
         random_state: int | None = 0,
@@ -266,10 +325,14 @@ class RpropNetRegressor(ForceEstimator):
         self.initial_step = initial_step
         self.etas = etas
         self.step_sizes = step_sizes
+        self.variant = variant
         self.engine = engine
         self.validation_fraction = validation_fraction
         self.random_state = random_state
         self.num_threads = num_threads
+
+    def _load_framework(self) -> None:
+        load_torch(optimizers=self.engine == "torch")  # the numpy engine borrows torch's logistic
 
     def _fit_scaled(
         self, X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None
@@ -294,6 +357,9 @@ class RpropNetRegressor(ForceEstimator):
     def _train(self, X: np.ndarray, y: np.ndarray, X_val: np.ndarray, y_val: np.ndarray) -> None:
         if self.engine not in ENGINES:
             raise BadInputError(f"unknown engine {self.engine!r}: choose one of {', '.join(ENGINES)}")
+        if self.variant not in VARIANTS:
+            choices = ", ".join(VARIANTS)
+            raise BadInputError(f"unknown Rprop variant {self.variant!r}: choose one of {choices}")
         init = self._init_weights(X.shape[1])
         engine = ENGINES[self.engine](init, X, y, X_val, y_val, self)
         best = engine.snapshot()
@@ -302,20 +368,24 @@ class RpropNetRegressor(ForceEstimator):
         train_curve = np.empty(self.max_epochs, np.float32)
         val_curve = np.empty(self.max_epochs, np.float32)
         try:
-            for epoch in range(self.max_epochs):
-                train_curve[epoch] = engine.step()
-                val = engine.val_mse()
-                val_curve[epoch] = val
-                if val < best_val:
-                    best_val, best_epoch = val, epoch
-                    best = engine.snapshot()
-                if val < progress_val * (1.0 - self.tol):
-                    progress_val, progress_epoch = val, epoch
-                elif epoch - progress_epoch >= self.patience:
+            for epoch in range(self.max_epochs + 1):
+                train, val = engine.forward()  # at the weights after ``epoch`` updates
+                if epoch:
+                    val_curve[epoch - 1] = val
+                    if val < best_val:
+                        best_val, best_epoch = val, epoch - 1
+                        best = engine.snapshot()
+                    if val < progress_val * (1.0 - self.tol):
+                        progress_val, progress_epoch = val, epoch - 1
+                    elif epoch - 1 - progress_epoch >= self.patience:
+                        break
+                if epoch == self.max_epochs:
                     break
+                train_curve[epoch] = train
+                engine.update()
         finally:
             engine.close()
-        n = epoch + 1
+        n = epoch
         self.weights_ = [w.copy() for w in _views(best, [w.shape for w in init])]
         self.best_epoch_ = best_epoch
         self.n_epochs_ = n
