@@ -25,6 +25,12 @@ train on to a lower error than the paper's. Two comparisons in the same process:
 
     .venv/bin/python -m benchmarks.bench_train [--forces Fz Fy Fx] [--paper-rnn-seconds 120]
                                                [--full] [--quick] [--lake DIR | --data synthetic]
+                                               [--split-seeds N] [--report NAME]
+
+``--split-seeds N`` also fits the NN, RF and RNN on the paper's protocol with split seeds 1..N
+(one fit each) and reports how many meet the time and NRMS targets: one split's figures move
+with the split (Fx has about 53 test revolutions; the networks stop when their validation error
+does).
 
 Writes reports/bench/train.json (simulator data) or reports/bench/train-synthetic.json.
 """
@@ -165,6 +171,42 @@ def _time_to_paper_nrms(
     }
 
 
+def bench_split_seeds(table: Any, force: str, method: str, seeds: range) -> dict[str, Any]:
+    """The paper's protocol on other random splits: how far one split's time and NRMS carry.
+
+    The headline row uses split seed 0, as the product does. The paper reports one split too, but
+    its Fx test set is about 53 revolutions and the networks stop when their validation error
+    does, so both the NRMS and the time move with the split. One fit per seed.
+    """
+    ds = dataset_for(table, force, method)
+    p_seconds, _, p_nrms = PAPER[force][method]
+    fits = []
+    for seed in seeds:
+        result = paper_split(ds, make_estimator(method, dataset=ds), random_state=seed)
+        fold, model = result.folds[0], result.model
+        fits.append(
+            {
+                "split_seed": seed,
+                "fit_seconds": fold.train_seconds,
+                "time_percent_of_paper": 100.0 * fold.train_seconds / p_seconds,
+                "test_nrms": fold.test_nrms,
+                "epochs": getattr(model, "n_epochs_", None),
+                "restarts": getattr(model, "restarts_", None),
+            }
+        )
+    percent = np.array([f["time_percent_of_paper"] for f in fits])
+    test = np.array([f["test_nrms"] for f in fits])
+    return {
+        "fits": fits,
+        "median_time_percent_of_paper": float(np.median(percent)),
+        "max_time_percent_of_paper": float(np.max(percent)),
+        "seeds_meeting_time_target": int(np.sum(percent < TARGET_PERCENT[method])),
+        "median_test_nrms": float(np.median(test)),
+        "test_nrms_range": [float(test.min()), float(test.max())],
+        "seeds_meeting_nrms": int(np.sum(test <= p_nrms)),
+    }
+
+
 def bench_mlp(ds: Any, fold: Any, target_val_nrms: float, our_seconds: float, cap_s: float) -> dict[str, Any]:
     """scikit-learn's MLPRegressor (10, 5, logistic) until it reaches ``target_val_nrms``."""
     import warnings
@@ -272,6 +314,12 @@ def main() -> None:
     parser.add_argument("--sim-seed", type=int, default=20201013, help="seed of the simulated campaign")
     parser.add_argument("--repeat", type=int, default=3, help="fits per method (best wall time)")
     parser.add_argument("--rnn-repeat", type=int, default=1, help="fits of the RNN (45 s each on Fz)")
+    parser.add_argument(
+        "--split-seeds", type=int, default=0, help="also fit NN, RF and RNN on split seeds 1..N"
+    )
+    parser.add_argument(
+        "--report", help="name of the JSON under reports/bench (default: train, or train-synthetic)"
+    )
     args = parser.parse_args()
 
     load_before = os.getloadavg()
@@ -279,6 +327,7 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
     mlp: dict[str, Any] = {}
     rnn: dict[str, Any] = {}
+    spread: dict[str, Any] = {}
     for force in args.forces:
         results = {}
         for method in METHODS:
@@ -290,6 +339,17 @@ def main() -> None:
             line = f"{force} {method:8s} n={row['data_size']:5d} fit {row['fit_seconds']:7.2f}s"
             print(
                 f"{line} (cpu {row['fit_cpu_seconds']:7.2f}s) test NRMS {row['test_nrms']:.2f} %", flush=True
+            )
+        for method in PAPER[force] if args.split_seeds else ():
+            spread[f"{force}-{method}"] = summary = bench_split_seeds(
+                table, force, method, range(1, args.split_seeds + 1)
+            )
+            print(
+                f"{force} {method:8s} split seeds 1..{args.split_seeds}: "
+                f"{summary['seeds_meeting_time_target']} meet the time target "
+                f"(median {summary['median_time_percent_of_paper']:.2f} % of the paper's time), "
+                f"{summary['seeds_meeting_nrms']} the NRMS (median {summary['median_test_nrms']:.2f} %)",
+                flush=True,
             )
         if args.quick:
             continue
@@ -308,7 +368,7 @@ def main() -> None:
         print(f"{force} RNN paper vs default: {rnn[force]}", flush=True)
     targets = [r for r in rows if "meets_time_target" in r]
     write_report(
-        "train" if args.data == "simulator" or args.lake is not None else "train-synthetic",
+        args.report or ("train" if args.data == "simulator" or args.lake is not None else "train-synthetic"),
         {
             "data": data,
             "protocol": "paper: random 70/15/15 split; NRMS = sqrt(mean((F-F^)^2))/max|F| x 100",
@@ -324,6 +384,7 @@ def main() -> None:
             },
             "mlp_regressor": mlp,
             "rnn_paper_vs_default": rnn,
+            "other_split_seeds": spread,
         },
     )
 
