@@ -62,6 +62,11 @@ TARGET_PERCENT = {"nn": 1.0, "rf": 1.0, "rnn": 2.0}
 METHODS = ("nn", "rf", "rnn", "gbm", "physics")
 
 
+def percent_of_paper(seconds: float, force: str, method: str) -> float:
+    """A training time as a percentage of the paper's for the same (force, method)."""
+    return 100.0 * seconds / PAPER[force][method][0]
+
+
 def _val_nrms_curve(mse_scaled: np.ndarray, scaler: MinMaxScaling, y_val: np.ndarray) -> np.ndarray:
     """Validation NRMS (%) per epoch from the scaled validation MSE an estimator records."""
     span = scaler.y_max - scaler.y_min
@@ -125,13 +130,13 @@ def bench_method(table: Any, force: str, method: str, repeat: int) -> tuple[dict
     }
     if method in PAPER[force]:
         p_seconds, p_size, p_nrms = PAPER[force][method]
-        ratio = 100.0 * min(walls) / p_seconds
+        ratio = percent_of_paper(min(walls), force, method)
         row |= {
             "paper_seconds": p_seconds,
             "paper_data_size": p_size,
             "paper_nrms": p_nrms,
             "time_percent_of_paper": ratio,
-            "cpu_time_percent_of_paper": 100.0 * min(cpus) / p_seconds,
+            "cpu_time_percent_of_paper": percent_of_paper(min(cpus), force, method),
             "target_percent": TARGET_PERCENT[method],
             "meets_time_target": ratio < TARGET_PERCENT[method],
             "meets_nrms": fold.test_nrms <= p_nrms,
@@ -179,7 +184,7 @@ def bench_split_seeds(table: Any, force: str, method: str, seeds: range) -> dict
     does, so both the NRMS and the time move with the split. One fit per seed.
     """
     ds = dataset_for(table, force, method)
-    p_seconds, _, p_nrms = PAPER[force][method]
+    p_nrms = PAPER[force][method][2]
     fits = []
     for seed in seeds:
         result = paper_split(ds, make_estimator(method, dataset=ds), random_state=seed)
@@ -188,7 +193,7 @@ def bench_split_seeds(table: Any, force: str, method: str, seeds: range) -> dict
             {
                 "split_seed": seed,
                 "fit_seconds": fold.train_seconds,
-                "time_percent_of_paper": 100.0 * fold.train_seconds / p_seconds,
+                "time_percent_of_paper": percent_of_paper(fold.train_seconds, force, method),
                 "test_nrms": fold.test_nrms,
                 "epochs": getattr(model, "n_epochs_", None),
                 "restarts": getattr(model, "restarts_", None),
