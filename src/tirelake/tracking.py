@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import re
@@ -102,17 +101,6 @@ def git_commit(root: Path | None = None) -> str:
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-
-
-def files_hash(paths: list[Path]) -> str:
-    """Content hash of a set of files (sorted by path), e.g. a table's partitions."""
-    digest = hashlib.sha256()
-    for path in sorted(paths):
-        digest.update(str(path.name).encode())
-        with path.open("rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
-    return digest.hexdigest()
 
 
 def session_parent(experiment_id: str, session: str, tags: Mapping[str, str], run_name: str) -> str:

@@ -107,30 +107,37 @@ def test_nn_keeps_the_best_validation_weights(fitted):
 
 
 def test_manual_backprop_equals_autograd():
+    """Both engines' explicit back-propagation give autograd's MSE gradient (the training columns only)."""
     import torch
 
-    from tirelake.models.nn import RpropNetRegressor, _forward, _gradient, _views
+    from tirelake.models.nn import ENGINES, RpropNetRegressor, _backward, _forward, _views
 
     rng = np.random.default_rng(0)
-    X = rng.random((40, 12), dtype=np.float32)
-    y = rng.random(40, dtype=np.float32)
-    init = RpropNetRegressor()._init_weights(12)
+    X, X_val = rng.random((40, 12), dtype=np.float32), rng.random((9, 12), dtype=np.float32)
+    y, y_val = rng.random(40, dtype=np.float32), rng.random(9, dtype=np.float32)
+    est = RpropNetRegressor()
+    init = est._init_weights(12)
     shapes = [w.shape for w in init]
     flat = torch.from_numpy(np.concatenate([w.ravel() for w in init])).requires_grad_(True)
-    loss = torch.mean(
-        (_forward(_views(flat, shapes), torch.from_numpy(X.T.copy()))[-1] - torch.from_numpy(y)[None]) ** 2
-    )
+    xt = torch.from_numpy(X.T.copy())
+    loss = torch.mean((_forward(_views(flat, shapes), xt)[-1] - torch.from_numpy(y)[None]) ** 2)
     loss.backward()
+    expected = flat.grad.numpy()
+    assert np.abs(expected).max() > 1e-3  # a gradient worth comparing
+
     manual = torch.zeros_like(flat)
     with torch.no_grad():
-        _gradient(
-            _views(flat.detach(), shapes),
-            _views(manual, shapes),
-            torch.from_numpy(X.T.copy()),
-            torch.from_numpy(X),
-            torch.from_numpy(y)[None],
+        params = _views(flat.detach(), shapes)
+        acts = _forward(params, xt)
+        _backward(
+            params, _views(manual, shapes), acts, torch.from_numpy(X), acts[-1] - torch.from_numpy(y)[None]
         )
-    np.testing.assert_allclose(manual.numpy(), flat.grad.numpy(), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(manual.numpy(), expected, rtol=1e-4, atol=1e-7)
+
+    engine = ENGINES["numpy"](init, X, y, X_val, y_val, est)
+    engine.forward()  # over training and validation columns; the gradient must use the first only
+    engine.backward()
+    np.testing.assert_allclose(engine.grad, expected, rtol=1e-4, atol=1e-7)
 
 
 def test_rnn_paper_preset_is_the_papers_configuration():

@@ -25,6 +25,7 @@ import polars as pl
 from tirelake import tracking
 from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
+from tirelake.lake import store
 from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, evaluate, make_estimator
 from tirelake.models.dataset import FORCES
@@ -63,7 +64,7 @@ def revolutions_for(lake: Lake, campaign: str | None, n_points: int) -> tuple[pl
     campaign = _pick_campaign(lake, _revolution_campaigns(lake), campaign)
     register_revolutions(n_points)
     table = scan_table(lake, "revolutions", campaign=campaign).collect()
-    return table, campaign, _revolutions_hash(lake, campaign)
+    return table, campaign, store.campaign_hash(lake, "revolutions", campaign)[:16]
 
 
 def _revolution_campaigns(lake: Lake) -> list[str]:
@@ -77,17 +78,6 @@ def _revolution_campaigns(lake: Lake) -> list[str]:
         folder = lake / "revolutions"
         folders = [p.name for p in folder.glob("campaign=*")] if folder.is_dir() else []
     return sorted(f.split("=", 1)[1] for f in folders if f.startswith("campaign="))
-
-
-def _revolutions_hash(lake: Lake, campaign: str) -> str:
-    """The content hash of one campaign's revolutions files (16 hex digits)."""
-    if isinstance(lake, S3Lake):
-        from tirelake.lake import objectstore
-
-        keys = [k for k in lake.list_keys("revolutions", f"campaign={campaign}") if k.endswith(".parquet")]
-        return objectstore.files_hash(lake, keys)[:16]
-    parts = sorted((lake / "revolutions" / f"campaign={campaign}").rglob("*.parquet"))
-    return tracking.files_hash(parts)[:16]
 
 
 def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> str:

@@ -130,19 +130,3 @@ def check_writable(lake: S3Lake) -> None:
         client.delete_object(Bucket=lake.bucket, Key=probe)
     except Exception as exc:
         raise storage_error(lake, exc, "cannot be written") from None
-
-
-def files_hash(lake: S3Lake, keys: list[str]) -> str:
-    """``tracking.files_hash`` of objects: the same digest the same files give on a local disk.
-
-    Keys are sorted by their path segments (as ``sorted`` orders ``Path`` objects), and each file
-    contributes its name and its bytes.
-    """
-    digest = hashlib.sha256()
-    for key in sorted(keys, key=lambda k: tuple(k.split("/"))):
-        body = get_object(lake, tuple(key.split("/")))
-        if body is None:
-            continue
-        digest.update(key.rsplit("/", 1)[-1].encode())
-        digest.update(body)
-    return digest.hexdigest()

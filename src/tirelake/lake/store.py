@@ -100,6 +100,28 @@ def sha256_file(path: Path) -> str:
             return hashlib.sha256(view).hexdigest()
 
 
+def campaign_hash(lake: Lake, table: str, campaign: str) -> str:
+    """Content hash of one campaign's files of ``table``: each file's name, then its bytes, in path order.
+
+    The same files give the same digest in a folder and in an ``s3://`` lake, so a training session
+    (keyed by it) is the same session wherever the lake lives.
+    """
+    files: Iterator[tuple[str, bytes | None]]
+    if isinstance(lake, S3Lake):
+        keys = [k for k in lake.list_keys(table, f"campaign={campaign}") if k.endswith(".parquet")]
+        keys.sort(key=lambda k: tuple(k.split("/")))  # the order ``sorted`` gives the same paths
+        files = ((k.rsplit("/", 1)[-1], objectstore.get_object(lake, tuple(k.split("/")))) for k in keys)
+    else:
+        paths = sorted((lake / table / f"campaign={campaign}").rglob("*.parquet"))
+        files = ((path.name, path.read_bytes()) for path in paths)
+    digest = hashlib.sha256()
+    for name, body in files:
+        if body is not None:  # an object deleted between the listing and the read
+            digest.update(name.encode())
+            digest.update(body)
+    return digest.hexdigest()
+
+
 def _write_options(table: str) -> dict[str, object]:
     spec = table_spec(table)
     return {

@@ -108,16 +108,6 @@ def _backward(params: list[Any], grads: list[Any], acts: list[Any], x: Any, err:
             delta = torch.mm(params[k].T, delta) * inp * (1.0 - inp)
 
 
-def _gradient(params: list[Any], grads: list[Any], xt: Any, x: Any, yt: Any) -> Any:
-    """Write the MSE gradient into ``grads`` (torch); return the loss."""
-    import torch
-
-    acts = _forward(params, xt)
-    err = acts[-1] - yt
-    _backward(params, grads, acts, x, err)
-    return torch.mean(err**2)
-
-
 class _TorchEngine:
     """Gradients in torch, the update by ``torch.optim.Rprop`` on the flat parameter.
 
@@ -251,6 +241,11 @@ class _NumpyEngine:
         return self.loss, float(np.mean(sq[:, n:]))
 
     def update(self) -> None:
+        self.backward()
+        self.rprop_step()
+
+    def backward(self) -> None:
+        """Write the training MSE gradient at the weights of the last ``forward`` into ``grad``."""
         delta = self.train_acts[-1] * self.scale
         for layer in range(len(self.acts) - 1, -1, -1):
             k = 2 * layer
@@ -264,7 +259,9 @@ class _NumpyEngine:
                 delta = self.params[k].T @ delta
                 delta *= inp
                 delta *= 1.0 - inp
-        # iRprop−, exactly as torch.optim.Rprop: grow / shrink each step by the sign of g·g_prev.
+
+    def rprop_step(self) -> None:
+        """iRprop− exactly as torch.optim.Rprop: grow / shrink each step by the sign of g·g_prev."""
         np.multiply(self.grad, self.prev, out=self.sign)
         flipped = self.sign < 0
         self.factor.fill(1.0)

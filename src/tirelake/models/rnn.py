@@ -28,8 +28,8 @@ often. A lower rate from the start escapes too, but costs every fit about 3x the
 
 Both keep the weights of the best validation epoch and use torch's fused optimizer kernels
 (``fused=True``: one call updates every weight; 5–9 % less time per epoch than the per-tensor
-loop). ``max_seconds`` caps training time (the
-benchmark uses it to run the paper configuration for a bounded time and extrapolates nothing).
+loop). ``max_seconds`` caps training time (the benchmark uses it to run the paper configuration
+for a bounded time and extrapolates nothing).
 The fitted model stores numpy arrays only; the torch module is rebuilt on demand for prediction.
 """
 
