@@ -106,8 +106,12 @@ def test_nn_keeps_the_best_validation_weights(fitted):
     assert est.best_epoch_ == int(np.argmin(val))
 
 
-def test_manual_backprop_equals_autograd():
-    """Both engines' explicit back-propagation give autograd's MSE gradient (the training columns only)."""
+@pytest.mark.parametrize("hidden", [(10, 5), (6, 4, 3), (7,)])
+def test_manual_backprop_equals_autograd(hidden):
+    """Both engines' explicit back-propagation give autograd's MSE gradient (the training columns only).
+
+    Three depths, so that the compiled kernels' chain over the small layers is checked too.
+    """
     import torch
 
     from tirelake.models.nn import ENGINES, RpropNetRegressor, _backward, _forward, _views
@@ -115,7 +119,7 @@ def test_manual_backprop_equals_autograd():
     rng = np.random.default_rng(0)
     X, X_val = rng.random((40, 12), dtype=np.float32), rng.random((9, 12), dtype=np.float32)
     y, y_val = rng.random(40, dtype=np.float32), rng.random(9, dtype=np.float32)
-    est = RpropNetRegressor()
+    est = RpropNetRegressor(hidden=hidden)
     init = est._init_weights(12)
     shapes = [w.shape for w in init]
     flat = torch.from_numpy(np.concatenate([w.ravel() for w in init])).requires_grad_(True)
@@ -135,9 +139,14 @@ def test_manual_backprop_equals_autograd():
     np.testing.assert_allclose(manual.numpy(), expected, rtol=1e-4, atol=1e-7)
 
     engine = ENGINES["numpy"](init, X, y, X_val, y_val, est)
-    engine.forward()  # over training and validation columns; the gradient must use the first only
-    engine.backward()
+    train_mse, val_mse = engine.forward()  # over training and validation columns together
+    engine.backward()  # from the training columns only
     np.testing.assert_allclose(engine.grad, expected, rtol=1e-4, atol=1e-7)
+    assert train_mse == pytest.approx(loss.item(), rel=1e-5)
+    with torch.no_grad():
+        out = _forward(_views(flat.detach(), shapes), torch.from_numpy(X_val.T.copy()))[-1]
+        expected_val = torch.mean((out - torch.from_numpy(y_val)[None]) ** 2).item()
+    assert val_mse == pytest.approx(expected_val, rel=1e-5)
 
 
 def test_rnn_paper_preset_is_the_papers_configuration():
@@ -207,6 +216,8 @@ def test_numpy_and_torch_engines_follow_the_same_trajectory(variant):
         RpropNetRegressor(engine="cuda", max_epochs=1).fit(X, y)
     with pytest.raises(BadInputError, match="Rprop variant"):
         RpropNetRegressor(variant="rprop", max_epochs=1).fit(X, y)
+    with pytest.raises(BadInputError, match="hidden"):
+        RpropNetRegressor(hidden=(), max_epochs=1).fit(X, y)
 
 
 def test_irprop_plus_matches_the_published_rule_weight_by_weight():

@@ -10,22 +10,26 @@ What makes it fast here (the paper: 1500 s for Fz on a laptop):
 * full batch, float32, one thread (two threads on the 2-core machine were 3–6x *slower*: the
   products are too small to share), explicit back-propagation (the chain rule of a 3-layer
   logistic net is a few lines; building an autograd graph per epoch doubled the fixed cost);
-* all weights in one flat vector viewed as the layers' matrices, so the Rprop update is a handful
-  of vectorised operations on one array;
+* all weights in one flat vector viewed as the layers' matrices, so the Rprop update is one pass
+  over one array;
 * the batch stored feature-major (features × samples) so both big products, W₁·Xᵀ forward and
   δ₁·X backward, run in the BLAS's fast layout;
 * an epoch is one forward pass over the training and validation columns together (the
   validation error of the weights the last update produced, and the training error the next
   update starts from, are errors of the same weights) and one backward pass and update; the best
-  weights are copied only when the validation error improves.
+  weights are copied only when the validation error improves;
+* the small work of an epoch (the 5- and 1-unit layers, their gradients, the errors and the
+  Rprop step) in six calls of compiled kernels (``nn_kernels``) instead of about thirty numpy
+  calls: what is left is the two big products, which are 0.7 of an epoch on Fy.
 
 Two engines compute the same thing. ``engine="torch"`` updates the weights with
 ``torch.optim.Rprop``; ``engine="numpy"`` (the default) applies the identical update rule to numpy
-arrays through numpy's OpenBLAS. On the lab's AMD EPYC machines torch's MKL runs these
-(10 × 142) · (142 × n) products 1.5–3x slower than OpenBLAS and each torch call costs several
-microseconds more, so the numpy engine trains 1.7–3.3x faster per epoch (measured: Fz 1.7 vs
-5.7 ms, Fy 0.9 vs 1.6 ms, Fx 0.22 vs 0.68 ms). A test checks that both engines follow the same
-trajectory from the same initial weights.
+arrays, with the big products in numpy's OpenBLAS and the rest in the kernels. On the lab's AMD
+EPYC machines torch's MKL runs these (10 × 142) · (142 × n) products 1.5–3x slower than
+OpenBLAS and each torch call costs several microseconds more, so the numpy engine trains
+1.7–5x faster per epoch (measured on the demo campaign's paper split: Fz 1.75 against 2.94 ms,
+Fy 0.88 against 1.70 ms, Fx 0.13 against 0.70 ms). Tests check that both engines follow the
+same trajectory from the same initial weights, and both back-propagations against autograd.
 
 Rprop variant (``variant``): iRprop+ by default (Igel & Hüsken 2000). Where a weight's gradient
 changes sign, its step halves, its gradient is forgotten for one epoch, and, if the training
@@ -183,7 +187,11 @@ class _TorchEngine:
 
 
 class _NumpyEngine:
-    """The same network and the same Rprop updates on numpy arrays, in preallocated buffers."""
+    """The same network and the same Rprop updates on numpy arrays, in preallocated buffers.
+
+    The big products run in OpenBLAS, the logistic in torch, the rest in the compiled kernels of
+    ``nn_kernels`` (six calls an epoch in place of about thirty numpy calls).
+    """
 
     def __init__(
         self,
@@ -196,92 +204,69 @@ class _NumpyEngine:
     ):
         import torch
 
-        self.n = n = X.shape[0]
+        from tirelake.models import nn_kernels
+
+        self.kernels = nn_kernels
+        self.sigmoid = torch.sigmoid
+        self.n = X.shape[0]
         self.shapes = [w.shape for w in init]
         self.flat = np.concatenate([w.ravel() for w in init]).astype(np.float32)
         self.grad = np.zeros_like(self.flat)
         self.params = _views(self.flat, self.shapes)
         self.grads = _views(self.grad, self.shapes)
-        self.xt = np.ascontiguousarray(np.concatenate([X, X_val]).T)  # train, then validation
-        self.x = np.ascontiguousarray(X)
+        self.xt = np.ascontiguousarray(np.concatenate([X, X_val]).T, dtype=np.float32)  # train, val
+        self.x = np.ascontiguousarray(X, dtype=np.float32)
         self.targets = np.concatenate([y, y_val])[None, :].astype(np.float32)
+        columns = self.xt.shape[1]
         units = [w.shape[0] for w in init[::2]]
-        self.acts = [np.empty((u, self.xt.shape[1]), np.float32) for u in units]
-        self.train_acts = [a[:, :n] for a in self.acts]
+        self.acts = [np.empty((u, columns), np.float32) for u in units]  # the last: the error
+        self.deltas = [np.empty((u, columns), np.float32) for u in units[:-1]]  # hidden layers
         # torch's vectorised logistic, in place on the numpy buffers (shared memory, no copies):
-        # 3x faster than numpy's tanh / scipy's expit on these arrays.
+        # 3x faster than numpy's tanh, scipy's expit or a compiled scalar exp on these arrays.
         self._t = [torch.from_numpy(a) for a in self.acts[:-1]]
         self.lo, self.hi = (np.float32(v) for v in est.step_sizes)
         self.eta_minus, self.eta_plus = (np.float32(v) for v in est.etas)
         self.step_size = np.full_like(self.flat, est.initial_step)
         self.prev = np.zeros_like(self.flat)
-        self.sign = np.empty_like(self.flat)
-        self.factor = np.empty_like(self.flat)
-        self.scale = np.float32(2.0 / n)
+        self.scale = np.float32(2.0 / self.n)
         self.backtrack = est.variant == "irprop+"
-        self.steps = np.zeros_like(self.flat)
         self.last_update = np.zeros_like(self.flat)
         self.loss, self.prev_loss = np.inf, np.inf
 
     def forward(self) -> tuple[float, float]:
-        import torch
-
-        h = self.xt
-        for k, a in enumerate(self.acts):
-            np.matmul(self.params[2 * k], h, out=a)
-            np.add(a, self.params[2 * k + 1], out=a)
-            if k < len(self._t):
-                torch.sigmoid(self._t[k], out=self._t[k])
-            h = a
-        err = self.acts[-1]
-        err -= self.targets  # the output buffer now holds the error
-        sq = err * err
-        n = self.n
-        self.loss = float(np.mean(sq[:, :n]))
-        return self.loss, float(np.mean(sq[:, n:]))
-
-    def update(self) -> None:
-        self.backward()
-        self.rprop_step()
+        kernels, p, acts = self.kernels, self.params, self.acts
+        np.matmul(p[0], self.xt, out=acts[0])
+        np.add(acts[0], p[1], out=acts[0])
+        self.sigmoid(self._t[0], out=self._t[0])
+        for k in range(1, len(acts) - 1):
+            kernels.dense(p[2 * k], p[2 * k + 1], acts[k - 1], acts[k])
+            self.sigmoid(self._t[k], out=self._t[k])
+        train, val = kernels.output_error(p[-2], p[-1], acts[-2], self.targets, acts[-1], self.n)
+        self.loss = float(train)
+        return self.loss, float(val)
 
     def backward(self) -> None:
         """Write the training MSE gradient at the weights of the last ``forward`` into ``grad``."""
-        delta = self.train_acts[-1] * self.scale
-        for layer in range(len(self.acts) - 1, -1, -1):
+        kernels, n, p, g = self.kernels, self.n, self.params, self.grads
+        delta, scale = self.acts[-1], self.scale  # the error; δ = 2 / n · error
+        for layer in range(len(self.acts) - 1, 0, -1):
             k = 2 * layer
-            if layer == 0:
-                np.matmul(delta, self.x, out=self.grads[0])
-            else:
-                np.matmul(delta, self.train_acts[layer - 1].T, out=self.grads[k])
-            self.grads[k + 1][:, 0] = delta.sum(axis=1)
-            if layer > 0:
-                inp = self.train_acts[layer - 1]
-                delta = self.params[k].T @ delta
-                delta *= inp
-                delta *= 1.0 - inp
+            below = self.deltas[layer - 1]
+            kernels.layer_backward(delta, scale, self.acts[layer - 1], p[k], g[k], g[k + 1], below, n)
+            delta, scale = below, np.float32(1.0)
+        np.matmul(delta[:, :n], self.x, out=g[0])
+        kernels.row_sums(delta, g[1], n)
 
-    def rprop_step(self) -> None:
-        """iRprop− exactly as torch.optim.Rprop: grow / shrink each step by the sign of g·g_prev."""
-        np.multiply(self.grad, self.prev, out=self.sign)
-        flipped = self.sign < 0
-        self.factor.fill(1.0)
-        self.factor[self.sign > 0] = self.eta_plus
-        self.factor[flipped] = self.eta_minus
-        self.step_size *= self.factor
-        np.clip(self.step_size, self.lo, self.hi, out=self.step_size)
-        self.grad[flipped] = 0.0
-        step = self.steps
-        np.sign(self.grad, out=step)
-        step *= self.step_size
-        np.negative(step, out=step)
-        if self.backtrack:
-            # iRprop+: where the gradient flipped and the error rose, take the last step back.
-            if self.loss > self.prev_loss:
-                step[flipped] = -self.last_update[flipped]
-            self.last_update, self.steps = step, self.last_update
-            self.prev_loss = self.loss
-        self.flat += step
-        self.prev[:] = self.grad
+    def update(self) -> None:
+        self.backward()
+        # iRprop−, exactly as torch.optim.Rprop; iRprop+ takes flipped weights' last step back
+        # when the training error rose.
+        take_back = self.backtrack and self.loss > self.prev_loss
+        self.kernels.rprop_step(
+            self.flat, self.grad, self.prev, self.step_size, self.last_update,
+            self.eta_minus, self.eta_plus, self.lo, self.hi, take_back,
+        )  # fmt: skip
+        self.prev_loss = self.loss
 
     def snapshot(self) -> np.ndarray:
         return self.flat.copy()
@@ -330,6 +315,10 @@ class RpropNetRegressor(ForceEstimator):
 
     def _load_framework(self) -> None:
         load_torch(optimizers=self.engine == "torch")  # the numpy engine borrows torch's logistic
+        if self.engine == "numpy":
+            from tirelake.models import nn_kernels
+
+            nn_kernels.warm_up()  # compiled once per machine; loaded from the cache after that
 
     def _fit_scaled(
         self, X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None
@@ -357,6 +346,8 @@ class RpropNetRegressor(ForceEstimator):
         if self.variant not in VARIANTS:
             choices = ", ".join(VARIANTS)
             raise BadInputError(f"unknown Rprop variant {self.variant!r}: choose one of {choices}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise BadInputError(f"hidden {self.hidden!r}: give one hidden layer or more, of 1 unit or more")
         init = self._init_weights(X.shape[1])
         engine = ENGINES[self.engine](init, X, y, X_val, y_val, self)
         best = engine.snapshot()
