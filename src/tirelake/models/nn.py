@@ -262,10 +262,9 @@ class _NumpyEngine:
         # iRprop−, exactly as torch.optim.Rprop; iRprop+ takes flipped weights' last step back
         # when the training error rose.
         take_back = self.backtrack and self.loss > self.prev_loss
-        self.kernels.rprop_step(
-            self.flat, self.grad, self.prev, self.step_size, self.last_update,
-            self.eta_minus, self.eta_plus, self.lo, self.hi, take_back,
-        )  # fmt: skip
+        rates = (self.eta_minus, self.eta_plus, self.lo, self.hi)
+        state = (self.flat, self.grad, self.prev, self.step_size, self.last_update)
+        self.kernels.rprop_step(*state, *rates, take_back)
         self.prev_loss = self.loss
 
     def snapshot(self) -> np.ndarray:

@@ -12,9 +12,9 @@ hidden layers (torch's vectorised exp; numba's scalar ``exp`` is 3x slower on 10
 Every array is float32 and C-contiguous, and the kernels take whole buffers and a column count
 (``n_train``) rather than slices, so each compiles to one signature. Reductions accumulate in
 float64. ``fastmath`` allows reassociation (vectorised sums) but assumes nothing about NaN or
-inf. Compiled once per machine (``cache=True``, the
-machine code kept beside this file or in ``NUMBA_CACHE_DIR``); ``warm_up`` loads or compiles them
-before the fit clock starts. The tests compare them with autograd and with torch's Rprop.
+inf. Compiled once per machine (``cache=True``, the machine code kept beside this file or in
+``NUMBA_CACHE_DIR``); ``warm_up`` loads or compiles them before the fit clock starts. The tests
+compare them with autograd and with torch's Rprop.
 """
 
 from __future__ import annotations
