@@ -176,14 +176,13 @@ def _time_to_paper_nrms(
     }
 
 
-def bench_split_seeds(table: Any, force: str, method: str, seeds: range) -> dict[str, Any]:
+def bench_split_seeds(ds: Any, force: str, method: str, seeds: range) -> dict[str, Any]:
     """The paper's protocol on other random splits: how far one split's time and NRMS carry.
 
     The headline row uses split seed 0, as the product does. The paper reports one split too, but
     its Fx test set is about 53 revolutions and the networks stop when their validation error
     does, so both the NRMS and the time move with the split. One fit per seed.
     """
-    ds = dataset_for(table, force, method)
     p_nrms = PAPER[force][method][2]
     fits = []
     for seed in seeds:
@@ -347,7 +346,7 @@ def main() -> None:
             )
         for method in PAPER[force] if args.split_seeds else ():
             spread[f"{force}-{method}"] = summary = bench_split_seeds(
-                table, force, method, range(1, args.split_seeds + 1)
+                results[method][1], force, method, range(1, args.split_seeds + 1)
             )
             print(
                 f"{force} {method:8s} split seeds 1..{args.split_seeds}: "

@@ -5,16 +5,17 @@ from __future__ import annotations
 import pytest
 from benchmarks.bench_train import PAPER, TARGET_PERCENT, bench_split_seeds
 
+from tirelake.models.registry import dataset_for
 from tirelake.models.synthetic import synthetic_revolutions
 
 
 @pytest.fixture(scope="module")
-def table():
-    return synthetic_revolutions("tiny", seed=3)
+def fz_rf_dataset():
+    return dataset_for(synthetic_revolutions("tiny", seed=3), "Fz", "rf")
 
 
-def test_each_split_seed_is_its_own_split_and_the_summary_counts_them(table):
-    out = bench_split_seeds(table, "Fz", "rf", range(1, 4))
+def test_each_split_seed_is_its_own_split_and_the_summary_counts_them(fz_rf_dataset):
+    out = bench_split_seeds(fz_rf_dataset, "Fz", "rf", range(1, 4))
     fits = out["fits"]
     assert [f["split_seed"] for f in fits] == [1, 2, 3]
     assert len({round(f["test_nrms"], 9) for f in fits}) == 3  # three different test sets
