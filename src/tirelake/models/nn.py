@@ -232,6 +232,9 @@ class _NumpyEngine:
         self.backtrack = est.variant == "irprop+"
         self.last_update = np.zeros_like(self.flat)
         self.loss, self.prev_loss = np.inf, np.inf
+        # rprop_step's arguments but the last: buffers updated in place, fixed for the fit
+        self.rprop_args = (self.flat, self.grad, self.prev, self.step_size, self.last_update)
+        self.rprop_args += (self.eta_minus, self.eta_plus, self.lo, self.hi)
 
     def forward(self) -> tuple[float, float]:
         kernels, p, acts = self.kernels, self.params, self.acts
@@ -262,9 +265,7 @@ class _NumpyEngine:
         # iRprop−, exactly as torch.optim.Rprop; iRprop+ takes flipped weights' last step back
         # when the training error rose.
         take_back = self.backtrack and self.loss > self.prev_loss
-        rates = (self.eta_minus, self.eta_plus, self.lo, self.hi)
-        state = (self.flat, self.grad, self.prev, self.step_size, self.last_update)
-        self.kernels.rprop_step(*state, *rates, take_back)
+        self.kernels.rprop_step(*self.rprop_args, take_back)
         self.prev_loss = self.loss
 
     def snapshot(self) -> np.ndarray:
