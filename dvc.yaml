@@ -53,6 +53,10 @@ stages:
       - featurize.min_patch_deg
       - featurize.max_patch_deg
       - featurize.min_peak_fraction
+      - featurize.edge_tolerance_deg
+      - featurize.agree_deg
+      - featurize.max_disagree_share
+      - featurize.radial_level_tolerance
       - featurize.filter_tolerance
       - featurize.flag_reach
       - featurize.index_tolerance_counts

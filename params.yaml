@@ -33,6 +33,10 @@ featurize:
   min_patch_deg: 3.0
   max_patch_deg: 36.0
   min_peak_fraction: 0.25
+  edge_tolerance_deg: 3.0  # B and D within this of the radial dip's edges (the radial witness)
+  agree_deg: 1.0           # C (B-D midpoint) and the radial dip's midpoint agree within this, or doubtful
+  max_disagree_share: 0.2  # a run with more revolutions disagreeing than this is doubtful as a whole
+  radial_level_tolerance: 0.25  # out-of-patch radial level vs omega^2 r (campaign's liner radius)
   # filter margin and how far a bad sample flags its neighbours
   filter_tolerance: 5.0e-5
   flag_reach: 0.01

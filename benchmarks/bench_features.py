@@ -3,10 +3,11 @@ resampling (``tirelake.features.extract.locate_patches``), against a straightfor
 
 The baseline, written here and run in the same process on the same runs: the whole recording of
 each axis through the reference ``zero_phase_lowpass`` (``sosfiltfilt``), then, for each passage of
-the patch, a slice, argmax/argmin with the same parabolic refinement, ``np.polyfit`` through the
-encoder counts and ``np.interp`` for each axis. It uses the same revolution grid, patch phase and
+the patch, ``np.polyfit`` through the encoder counts, the two witnesses (the radial dip and its
+steepest edges, the x extremes near them, parabolic refinement) written as plain Python, and
+``np.interp`` for each axis. It uses the same revolution grid, patch phase and
 segment geometry (those are per run, not per revolution), so both must give the same B, C, D and
-windows; the benchmark checks they do (to a fraction of an ADC step: the segment filter equals the
+windows; the benchmark checks they do (to two ADC steps: the segment filter equals the
 whole-signal one to ~1e-4 g inside its margin) before it reports the ratio.
 
 Targets (issue 4): at least 20 M raw time samples per second, and at least 20 × the loop, both
@@ -42,7 +43,10 @@ from tirelake.rig.campaign import read_campaign_yaml
 from tirelake.rig.simulator import simulate
 from tirelake.rig.tdms_io import read_daq_tdms
 
-WINDOW_TOLERANCE_G = 1e-3  # 1/60 of a 14-bit ADC step over ±500 g
+# B and D agree to 1e-5 samples; C to a few 1e-3 samples: the radial edges are the steepest points
+# of broad slopes, which the two filters' 1e-4 g difference moves that much, and the windows' steep
+# flanks (up to ~10 g per sample) turn that into a few 0.01 g.
+WINDOW_TOLERANCE_G = 0.1  # under two 14-bit ADC steps over ±500 g
 SAMPLE_TOLERANCE = 1e-2  # B, C, D positions, in samples
 
 
@@ -74,9 +78,54 @@ def load_runs(campaign_dir: Path) -> list[RunSignals]:
                 spec.encoder_counts_per_rev,
                 spec.sensor_range_g,
                 quality,
+                liner_radius_m=spec.tire.liner_radius_m,
             )
         )
     return runs
+
+
+def _vertex(y0: float, y1: float, y2: float) -> float:
+    curvature = y0 - 2 * y1 + y2
+    return 0.0 if curvature == 0 else min(max(0.5 * (y0 - y2) / curvature, -0.5), 0.5)
+
+
+def _steepest(z: np.ndarray, first: int, final: int, sign: float) -> float:
+    """Where ``z`` falls (sign −1) or rises (+1) fastest between two samples, by central differences."""
+    slopes = [sign * (z[k + 1] - z[k - 1]) for k in range(first, final + 1)]
+    k = first + int(np.argmax(slopes))
+    return k + _vertex(sign * (z[k] - z[k - 2]), slopes[k - first], sign * (z[k + 2] - z[k]))
+
+
+def loop_patch(
+    x: np.ndarray, z: np.ndarray, lo: int, hi: int, inner: int, outer: int, phase, t: float, tol: float
+):
+    """One passage's two witnesses the plain way (``kernels.patch_witnesses``' reference): the radial
+    dip below ``t`` and its steepest edges, then the x extremes within ``tol`` samples of them."""
+    deepest = lo + int(np.argmin(z[lo:hi]))
+    if not z[deepest] < t:
+        return None
+    left, right = deepest, deepest
+    while left > lo and z[left - 1] < t:
+        left -= 1
+    while right < hi - 1 and z[right + 1] < t:
+        right += 1
+    if left == lo or right == hi - 1:
+        return None
+    s_in, s_out = left - 1, right + 1
+    while s_in > inner and z[s_in - 1] > z[s_in]:
+        s_in -= 1
+    while s_out < outer and z[s_out + 1] > z[s_out]:
+        s_out += 1
+    entry, exit_ = _steepest(z, s_in, left, -1.0), _steepest(z, right, s_out, 1.0)
+    if entry < inner + 0.5 or exit_ > outer - 0.5:
+        return None
+    edges = []
+    for edge, sign in ((entry, phase.polarity), (exit_, -phase.polarity)):
+        cols = np.arange(math.ceil(edge - tol), math.floor(edge + tol) + 1)
+        k = int(cols[np.argmax(sign * x[cols])])
+        edges.append(k + _vertex(*(float(v) for v in x[k - 1 : k + 2])))
+    b, d = edges
+    return b, d, 0.25 * (b + d + entry + exit_)
 
 
 def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray]:
@@ -88,38 +137,42 @@ def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray
     ]
     encoder = signals.encoder
     grid = build_revolution_grid(encoder, signals.index, cpr, params)
-    phase = patch_phase(signals.ax, encoder, cpr, grid.rate, signals.range_g, params, signals.quality)
+    phase = patch_phase(
+        signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
+        fs, signals.liner_radius_m,
+    )  # fmt: skip
     plan = plan_segments(signals, grid, params)
     n = signals.n_samples
     reach = math.ceil((params.half_window_deg + params.recentre_deg) * plan.samples_per_deg)
     offsets = params.offsets_deg() * cpr / 360.0
     stride = max(1, (2 * plan.valid + 1) // 64)
+    x_corrected = filtered[0] - phase.leak * filtered[2]
+    z = phase.radial_sign * filtered[2]
     out: dict[str, list] = {"c": [], "b": [], "d": [], "win": []}
     for target in passage_counts(phase, float(encoder[0]), float(encoder[-1]), cpr):
         centre = int(np.searchsorted(encoder, math.ceil(target)))
         if centre - reach < 0 or centre + reach > n - 1:
             continue
-        region = filtered[0][centre - plan.search : centre + plan.search + 1]
-        i_max, i_min = int(np.argmax(region)), int(np.argmin(region))
-        i_b, i_d = (i_max, i_min) if phase.polarity > 0 else (i_min, i_max)
-        edges = []
-        for i in (i_b, i_d):
-            k = centre - plan.search + i
-            y0, y1, y2 = (float(v) for v in filtered[0][k - 1 : k + 2])
-            curvature = y0 - 2 * y1 + y2
-            delta = 0.0 if curvature == 0 else min(max(0.5 * (y0 - y2) / curvature, -0.5), 0.5)
-            edges.append(k + delta)
-        b, d = edges
-        c = 0.5 * (b + d)
         lags = np.arange(-plan.valid, plan.valid + 1, stride)
         lo = min(max(centre + lags[0], 0), n - 1 - (lags[-1] - lags[0]))
         x = lo + lags - lags[0]
         slope, intercept = np.polyfit(x - centre, encoder[x].astype(np.float64) + 0.5, 1)
+        start = centre - plan.half  # the fast path's segment, for the columns it trusts
+        inner = start + max(plan.margin, 2)
+        outer = start + min(plan.length - 1 - plan.margin, plan.length - 3)
+        threshold = 0.5 * phase.radial_level_g * (slope / phase.rate) ** 2
+        tolerance = params.edge_tolerance_deg * cpr / 360.0 / slope
+        lo_s, hi_s = centre - plan.search, centre + plan.search + 1
+        found = loop_patch(x_corrected, z, lo_s, hi_s, inner, outer, phase, threshold, tolerance)
+        b, d, c = found if found is not None else (math.nan, math.nan, math.nan)
         theta_c = intercept + slope * (c - centre)
         at = centre + (theta_c + offsets - intercept) / slope
-        lo_s, hi_s = int(at[0]) - 2, int(at[-1]) + 3
-        grid_s = np.arange(lo_s, hi_s)
-        out["win"].append(np.stack([np.interp(at, grid_s, f[lo_s:hi_s]) for f in filtered]))
+        if found is not None:
+            lo_s, hi_s = int(at[0]) - 2, int(at[-1]) + 3
+            grid_s = np.arange(lo_s, hi_s)
+            out["win"].append(np.stack([np.interp(at, grid_s, f[lo_s:hi_s]) for f in filtered]))
+        else:
+            out["win"].append(np.full((3, offsets.size), np.nan))
         out["c"].append(c)
         out["b"].append(b)
         out["d"].append(d)
@@ -166,6 +219,8 @@ def compare(fast: list, slow: list) -> dict[str, float]:
         worst["passages_loop"] += int(ref["c"].size)
         if patches.size != ref["c"].size:
             raise AssertionError(f"fast found {patches.size} passages, the loop {ref['c'].size}")
+        if np.isnan(ref["c"][ok]).any():
+            raise AssertionError("the loop found no patch where the fast path found one")
         for name, mine in (("b", patches.b_sample), ("c", patches.c_sample), ("d", patches.d_sample)):
             diff = np.abs(mine[ok] - ref[name][ok])
             worst["b_c_d_samples"] = max(worst["b_c_d_samples"], float(diff.max(initial=0.0)))

@@ -39,7 +39,7 @@ def load_run(
     rec = read_daq_tdms(folder / f"{run_id}.tdms", spec.daq_rate_hz)
     signals = RunSignals(
         rec.ax, rec.ay, rec.az, rec.encoder, rec.index, spec.daq_rate_hz, spec.encoder_counts_per_rev,
-        spec.sensor_range_g,
+        spec.sensor_range_g, liner_radius_m=spec.tire.liner_radius_m,
     )  # fmt: skip
     forces = None
     if labelled and truth_dir is not None:

@@ -8,13 +8,22 @@ last test runs the benchmark's straightforward per-revolution loop against the w
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
-from benchmarks.bench_features import SAMPLE_TOLERANCE, WINDOW_TOLERANCE_G, compare, load_runs, loop_run
+from benchmarks.bench_features import (
+    SAMPLE_TOLERANCE,
+    WINDOW_TOLERANCE_G,
+    compare,
+    load_runs,
+    loop_patch,
+    loop_run,
+)
 
 from tirelake.features.encoder import fit_lines
 from tirelake.features.extract import _gather, locate_patches
-from tirelake.features.kernels import angle_bins, bin_means, line_fits, read_windows, row_extremes
+from tirelake.features.kernels import angle_bins, bin_means, line_fits, patch_witnesses, read_windows
 from tirelake.features.params import FeatureParams
 from tirelake.features.views import stretches
 
@@ -75,21 +84,50 @@ def test_line_fits_kernel_reads_the_strided_points() -> None:
     assert np.allclose(offset, [360.5, 1560.5])  # the count at the centre, + 0.5
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_row_extremes_are_argmax_and_argmin(dtype) -> None:
+def _patch_row(rng, length: int, polarity: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """A low-passed-looking passage: a radial dip with lobes, an x S with outer extremes, noise."""
+    k = np.arange(length, dtype=np.float64)
+    centre = length / 2 + rng.uniform(-8, 8)
+    half, width = rng.uniform(15, 40), rng.uniform(2, 6)
+    level = rng.uniform(20, 200)
+    step = 0.5 * (np.tanh((k - centre + half) / width) - np.tanh((k - centre - half) / width))
+    lobe = np.exp(-0.5 * ((np.abs(k - centre) - half - 1.5 * width) / (3 * width)) ** 2)
+    z = level * (1 - step) + rng.uniform(0.3, 1.0) * level * lobe * (1 - step)
+    x = -np.gradient(z) * rng.uniform(0.05, 0.2) + 0.01 * z
+    noise = rng.normal(scale=0.01 * level, size=(2, length))
+    return (polarity * x + noise[0]).astype(np.float32), (z + noise[1]).astype(np.float32), level
+
+
+def test_patch_witnesses_is_the_plain_loop() -> None:
+    """The compiled kernel against ``benchmarks.bench_features.loop_patch``, its plain reference."""
     rng = np.random.default_rng(7)
-    for trial in range(400):
-        rows, length = int(rng.integers(1, 20)), int(rng.integers(2, 50))
-        x = rng.normal(size=(rows, length)).astype(dtype)
-        if trial % 3 == 0:
-            x = np.round(x)  # ties: the first occurrence wins
-        if trial % 4 == 0:
-            x[int(rng.integers(0, rows)), int(rng.integers(0, length))] = np.nan
-        lo = int(rng.integers(0, length - 1))
-        hi = int(rng.integers(lo + 1, length + 1))
-        i_max, i_min = row_extremes(x, lo, hi)
-        assert np.array_equal(i_max, np.argmax(x[:, lo:hi], axis=1)), trial
-        assert np.array_equal(i_min, np.argmin(x[:, lo:hi], axis=1)), trial
+    compared = 0
+    for trial in range(300):
+        polarity = 1 if trial % 2 else -1
+        length = int(rng.integers(220, 320))
+        x, z, level = _patch_row(rng, length, polarity)
+        leak = float(rng.uniform(-0.03, 0.03))
+        x = x + np.float32(leak) * z  # the kernel removes the leak again
+        lo, hi = length // 2 - 60, length // 2 + 61
+        tolerance = float(rng.uniform(5, 15))
+        phase = SimpleNamespace(polarity=polarity)
+        out, problem, disagree = np.empty((1, 9)), np.zeros(1, np.uint8), np.zeros(1, bool)
+        patch_witnesses(
+            x[None], z[None], lo, hi, 4, length - 5, leak, 1.0, np.array([0.5 * level]), polarity,
+            np.array([10.0]), tolerance / 10.0, (0.0, 1e9), 1e9, out, problem, disagree,
+        )  # fmt: skip
+        x_plain = x.astype(np.float64) - leak * z.astype(np.float64)
+        ref = loop_patch(x_plain, z.astype(np.float64), lo, hi, 4, length - 5, phase, 0.5 * level, tolerance)
+        if ref is None:
+            assert problem[0] & 64, trial  # no radial dip
+            continue
+        if problem[0]:
+            continue  # an extreme on its window's edge: the loop does not judge that
+        b, d, c = ref
+        assert out[0, 2] == pytest.approx(b, abs=1e-6) and out[0, 3] == pytest.approx(d, abs=1e-6), trial
+        assert 0.25 * (out[0, :4].sum()) == pytest.approx(c, abs=1e-6), trial
+        compared += 1
+    assert compared > 250
 
 
 def test_read_windows_is_the_float32_linear_interpolation() -> None:

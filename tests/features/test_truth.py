@@ -94,13 +94,17 @@ def test_the_filter_bias_of_the_span_per_speed_is_what_docs_say(ideal, run: str)
     assert abs(centre_bias) < 0.03  # on an ideal sensor the filter moves B and D alike: C stays
 
 
-def test_with_a_tilted_sensor_the_filter_moves_c_with_speed(clean) -> None:
-    """The day's mount tilt leaks the radial dip into ax; through 400 Hz that shifts C, ∝ speed² roughly."""
+def test_with_a_tilted_sensor_c_does_not_move_with_speed(clean) -> None:
+    """The day's mount tilt leaks the radial dip into ax (its depth grows with speed²); through 400 Hz
+    that shifted the B–D midpoint by +0.36° at 90 km/h. The leak, measured from the synchronous
+    average, is removed before B and D are looked for, so C stays put at every speed."""
     bias = {
         SPEED[r]: (_usable(clean[r][1])["c_deg"] - _usable(clean[r][1])["true_encoder_center_deg"]).mean()
         for r in SPEED_RUNS
     }
-    assert bias[30] < bias[60] < bias[90] < 0.45
+    assert max(abs(b) for b in bias.values()) < 0.12, bias
+    leak = {r: clean[r][0]["witness_gap_deg"].drop_nulls().abs().median() for r in SPEED_RUNS}
+    assert max(leak.values()) < 0.1, leak  # the two witnesses agree to a tenth of a degree
 
 
 def test_labels_equal_the_true_window_means_with_ideal_load_cells(clean) -> None:

@@ -68,6 +68,7 @@ class RawRuns:
             signals = RunSignals(
                 rec.ax, rec.ay, rec.az, rec.encoder, rec.index, self.spec.daq_rate_hz,
                 self.spec.encoder_counts_per_rev, self.spec.sensor_range_g,
+                liner_radius_m=self.spec.tire.liner_radius_m,
             )  # fmt: skip
             info = RunInfo(
                 self.spec.campaign_id, row.day, run, row.maneuver, row.profile, row.load_n,

@@ -4,8 +4,9 @@ Two statements, two tolerances (docs/online.md):
 
 * **Same calibration, same numbers.** Given the batch pipeline's patch phase and segment plan of a
   run (``Calibration.from_patches``), the stream measures every revolution as the batch pipeline
-  does: windows within 1e-3 g (the same segment filter, applied as one matrix product instead of
-  an FFT: float32 rounding), forces within 0.05 N, the same quality flags except on the run's last
+  does (one function, ``features.patch.find_patch``): windows within 5e-3 g (the same segment
+  filter, applied as one matrix product instead of an FFT: float32 rounding, which moves the radial
+  edges by a few 1e-4 sample), forces within 0.05 N, the same quality flags except on the run's last
   revolution (the batch pipeline knows it is the last).
 * **Self-calibrated (the default).** The stream finds the phase over its first 6 turns; when that
   lands half a degree from the run-wide one the encoder line is fitted over slightly other samples,
@@ -21,14 +22,11 @@ import pytest
 
 from tirelake.features.encoder import fit_lines
 from tirelake.features.extract import locate_patches
-from tirelake.features.params import FeatureParams
-from tirelake.features.patch import find_extremes
 from tirelake.features.step import featurize_run
 from tirelake.features.table import FLAG_COLUMNS
 from tirelake.models.metrics import nrms, rmse
 from tirelake.online.estimator import Calibration
 from tirelake.online.linefit import LineGeometry, line_at
-from tirelake.online.passage import extremes_at
 
 RUNS = ("d1_fr_v030_step", "d1_fr_v090_step", "d2_co_v060_fz4160_step", "d2_dr_v030_step")
 FLAGS = tuple(f for f in FLAG_COLUMNS if f != "flag_unlabelled")  # the flags both tables have
@@ -70,7 +68,7 @@ def test_with_the_batch_calibration_the_stream_measures_like_the_batch_pipeline(
         if not e.usable:
             continue
         compared += 1
-        assert np.abs(e.windows - windows[i]).max() <= 1e-3, row["revolution"]
+        assert np.abs(e.windows - windows[i]).max() <= 5e-3, row["revolution"]
         assert e.c_sample == pytest.approx(row["c_sample"], abs=1e-3)
         for force in ("Fx", "Fy", "Fz"):
             assert e.forces[force] == pytest.approx(predictions[force][i], abs=0.05)
@@ -121,25 +119,6 @@ def test_the_line_fit_twin_is_fit_lines_for_one_row():
             assert offset == pytest.approx(float(ref.offset[0]), abs=1e-9)
             assert rate == pytest.approx(float(ref.rate[0]), abs=1e-12)
             assert glitch == bool(ref.glitch[0])
-
-
-def test_the_extremes_twin_is_find_extremes_for_one_row():
-    params = FeatureParams()
-    rng = np.random.default_rng(5)
-    x = np.linspace(-1, 1, 320)
-    for _ in range(200):
-        row = (
-            np.exp(-(((x + rng.uniform(0.05, 0.2)) / 0.03) ** 2)) * rng.uniform(5, 50)
-            - np.exp(-(((x - rng.uniform(0.05, 0.2)) / 0.03) ** 2)) * rng.uniform(5, 50)
-            + rng.normal(0, rng.choice([0.01, 5.0]), x.size)
-        ).astype(np.float32)
-        polarity = int(rng.choice([1, -1]))
-        spd = float(rng.uniform(1.5, 7))
-        ref = find_extremes(row[None, :], 160, 60, polarity, np.array([spd]), params)
-        b, d, vb, vd, problem, _, _ = extremes_at(row, 160, 60, polarity, spd, params)
-        assert (b, d) == pytest.approx((float(ref.b_col[0]), float(ref.d_col[0])), abs=1e-5)
-        assert (vb, vd) == pytest.approx((float(ref.b_value[0]), float(ref.d_value[0])), rel=1e-6, abs=1e-5)
-        assert problem == int(ref.problem[0])  # a lone row is its own typical: only height ≤ 0 is weak
 
 
 def test_the_segment_filter_as_a_matrix_is_the_batch_segment_filter():

@@ -31,15 +31,20 @@ from tirelake.features.encoder import fit_lines
 from tirelake.features.filters import kernel_reach, lowpass_segments, segment_length
 from tirelake.features.inputs import RunSignals
 from tirelake.features.kernels import read_windows
-from tirelake.features.medians import nan_median
+from tirelake.features.medians import nan_median, upper_median
 from tirelake.features.params import FeatureParams
 from tirelake.features.patch import (
+    DISAGREE,
     NO_PHASE,
     OFF_CENTRE,
+    RUN_DOUBTFUL,
+    WEAK,
     PatchPhase,
-    find_extremes,
+    find_patch,
     passage_counts,
     patch_phase,
+    problem_names,
+    weak_rows,
 )
 from tirelake.features.quality import sample_quality
 from tirelake.features.revolutions import ENCODER_GLITCH, RevolutionGrid, build_revolution_grid
@@ -73,6 +78,8 @@ class Patches:
     at_edge: np.ndarray  # bool: the segment reaches past the recording (filtered with clipped edges)
     irregular: np.ndarray  # uint8 bits of revolutions.*
     problem: np.ndarray  # uint8 bits of patch.*: 0 = found
+    doubt: np.ndarray  # uint8 bits of patch.PATCH_DOUBTS: found, but not to be trusted
+    witness_gap_deg: np.ndarray  # C minus the radial dip's midpoint (degrees)
     sample_bits: np.ndarray  # uint8 bits of lake.schemas.Q_* over the window and the filter's reach
     b_sample: np.ndarray  # float64, fractional DAQ samples
     c_sample: np.ndarray
@@ -89,6 +96,7 @@ class Patches:
     grid: RevolutionGrid | None = None
     phase: PatchPhase | None = None
     plan: SegmentPlan | None = None
+    run_problem: str = ""  # why the run's patch as a whole is not trusted (empty: it is)
 
     @property
     def size(self) -> int:
@@ -103,10 +111,52 @@ def _empty(n_points: int, grid: RevolutionGrid | None, phase: PatchPhase | None)
     f = np.zeros(0)
     return Patches(
         np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0, bool),
-        np.zeros(0, np.uint8), np.zeros(0, np.uint8),
+        np.zeros(0, np.uint8), np.zeros(0, np.uint8), np.zeros(0, np.uint8), f,
         np.zeros(0, np.uint8), f, f, f, f, f, f, f, f, f, f, f, np.zeros((3, 0, n_points), np.float32),
-        grid, phase,
+        grid, phase, None, _phase_problem(phase),
     )  # fmt: skip
+
+
+def _phase_problem(phase: PatchPhase | None) -> str:
+    """The run-level sentence of a phase that was not found or is doubtful (empty: trusted)."""
+    if phase is None:
+        return ""
+    if not phase.found:
+        return f"no contact patch could be located in this run: {phase.reason}"
+    return phase.doubt
+
+
+def _run_problem(
+    phase: PatchPhase,
+    complete: np.ndarray,
+    problem: np.ndarray,
+    disagree: np.ndarray,
+    gap_deg: np.ndarray,
+    params: FeatureParams,
+) -> str:
+    """Why the run's patch as a whole cannot be trusted, in a sentence (empty: it can).
+
+    A run is doubtful when its phase is (``PatchPhase.doubt``), when more than
+    ``max_disagree_share`` of its found revolutions have witnesses that disagree, or when the
+    patch was found in fewer than half of its complete revolutions: a detector that fails that
+    often on a run is not to be believed on the rest of it.
+    """
+    if (sentence := _phase_problem(phase)) or not complete.any():
+        return sentence
+    found = complete & (problem == 0)
+    n, k = int(np.count_nonzero(complete)), int(np.count_nonzero(found))
+    if k < 0.5 * n:
+        bits, counts = np.unique(problem[complete & (problem != 0)], return_counts=True)
+        worst = ", ".join(problem_names(int(bits[np.argmax(counts)])))
+        return f"the contact patch was found in only {k} of {n} revolutions (most often: {worst})"
+    off = found & disagree
+    if np.count_nonzero(off) > params.max_disagree_share * k:
+        return (
+            f"in {np.count_nonzero(off)} of {k} revolutions the patch centre from the x-axis peaks "
+            f"(B-D midpoint) and from the radial dip disagree by more than {params.agree_deg:g}° "
+            f"(median {nan_median(gap_deg[found]):+.1f}°): the patch position is not trustworthy"
+        )
+    return ""
 
 
 def plan_segments(signals: RunSignals, grid: RevolutionGrid, params: FeatureParams) -> SegmentPlan:
@@ -197,7 +247,10 @@ def locate_patches(
     if turned < 2:
         raise FeatureError(f"the encoder turns {turned:.1f} revolutions: no whole revolution to featurize")
     grid = build_revolution_grid(encoder, signals.index, cpr, params)
-    phase = patch_phase(signals.ax, encoder, cpr, grid.rate, signals.range_g, params, signals.quality)
+    phase = patch_phase(
+        signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
+        signals.sample_rate_hz, signals.liner_radius_m,
+    )  # fmt: skip
     plan = plan_segments(signals, grid, params)
     targets = passage_counts(phase, float(encoder[0]), float(encoder[-1]), cpr)
     # whole counts: searchsorted would otherwise convert the whole encoder channel to float
@@ -237,16 +290,24 @@ def locate_patches(
             lowpass_segments(segments, signals.sample_rate_hz, params.cutoff_hz, params.filter_order, workers)
             for segments in raw
         ]
-        ext = find_extremes(filtered[0], plan.half, plan.search, phase.polarity, samples_per_deg, params)
+        trusted = (plan.margin, length - 1 - plan.margin)
+        ext = find_patch(
+            filtered[0], filtered[2], plan.half, plan.search, trusted, phase, samples_per_deg, rate, params
+        )
         problem = ext.problem
+        clean = problem == 0
+        typical_b, typical_d = upper_median(ext.height_b[clean]), upper_median(ext.height_d[clean])
+        problem[clean & weak_rows(ext.height_b, ext.height_d, typical_b, typical_d, params)] |= WEAK
         b_sample, d_sample = starts + ext.b_col, starts + ext.d_col
         b_value, d_value = ext.b_value, ext.d_value
+        gap_deg, disagree, c_col = ext.gap_deg, ext.disagree, ext.c_col
     else:
         problem = np.full(p, NO_PHASE, dtype=np.uint8)
         b_sample, d_sample = np.full(p, np.nan), np.full(p, np.nan)
         b_value, d_value = np.full(p, np.nan), np.full(p, np.nan)
+        gap_deg, disagree, c_col = np.full(p, np.nan), np.zeros(p, dtype=bool), np.full(p, np.nan)
         bad = _BadSamples(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.uint8))
-    c_sample = 0.5 * (b_sample + d_sample)
+    c_sample = starts + c_col  # the mean of the two witnesses' centres (``patch.Extremes.c_col``)
     # C against the run's own median offset from the coarse phase (the synchronous average may
     # sit a degree or two off when the run mixes loads); NaN is off too
     offset_deg = (c_sample - centres) / samples_per_deg
@@ -257,7 +318,7 @@ def locate_patches(
 
     theta_b = lines.offset + lines.rate * (b_sample - centres)
     theta_d = lines.offset + lines.rate * (d_sample - centres)
-    theta_c = np.where(problem == 0, 0.5 * (theta_b + theta_d), targets)
+    theta_c = np.where(problem == 0, lines.offset + lines.rate * (c_sample - centres), targets)
     revolution = grid.revolution_of(theta_c)
     if revolution.size > 1 and (revolution[1:] <= revolution[:-1]).any():
         # C sits on the index and wobbles across it: number the passages by their nominal counts.
@@ -285,6 +346,10 @@ def locate_patches(
     irregular = grid.irregular_bits(revolution)
     irregular[lines.glitch] |= ENCODER_GLITCH
     whole = grid.complete(revolution)
+    doubt = np.where(found & disagree, DISAGREE, 0).astype(np.uint8)
+    run_problem = _run_problem(phase, whole & ~at_edge, problem, disagree, gap_deg, params)
+    if run_problem:
+        doubt[found] |= RUN_DOUBTFUL
     omega = lines.rate * (signals.sample_rate_hz * 2.0 * math.pi / cpr)
     if whole.any():
         omega[whole] = grid.rates()[revolution[whole]] * (signals.sample_rate_hz * 2.0 * math.pi / cpr)
@@ -295,6 +360,8 @@ def locate_patches(
         at_edge=at_edge,
         irregular=irregular,
         problem=problem,
+        doubt=doubt,
+        witness_gap_deg=gap_deg * nan,
         sample_bits=sample_bits,
         b_sample=b_sample * nan,
         c_sample=c_sample * nan,
@@ -311,6 +378,7 @@ def locate_patches(
         grid=grid,
         phase=phase,
         plan=plan,
+        run_problem=run_problem,
     )
 
 

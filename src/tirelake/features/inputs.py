@@ -33,6 +33,7 @@ class RunSignals:
     counts_per_rev: int  # the campaign's daq.encoder_counts_per_rev
     range_g: float  # the campaign's sensor.range_g
     quality: np.ndarray | None = None  # the lake's per-sample bits; None: computed from the axes
+    liner_radius_m: float = float("nan")  # the campaign's tire.liner_radius_m: ω²r checks the radial axis
 
     @property
     def n_samples(self) -> int:

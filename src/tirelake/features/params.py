@@ -21,7 +21,7 @@ import numpy as np
 from tirelake.errors import BadInputError
 
 # Bumped whenever the same lake and the same knobs would give a different revolutions table.
-FEATURES_VERSION = "1"
+FEATURES_VERSION = "2"
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,10 @@ class FeatureParams:
     min_patch_deg: float = 3.0  # a B–D span outside [min, max] is not a contact patch
     max_patch_deg: float = 36.0
     min_peak_fraction: float = 0.25  # each extreme at least this share of the run's median extreme
+    edge_tolerance_deg: float = 3.0  # B and D are looked for within ± this of the radial dip's edges
+    agree_deg: float = 1.0  # the B–D midpoint and the radial dip's midpoint must agree within this
+    max_disagree_share: float = 0.2  # a run with more of its revolutions disagreeing is doubtful
+    radial_level_tolerance: float = 0.25  # the out-of-patch radial level may be this far off ω²r
     filter_tolerance: float = 5e-5  # segment margin: the filter's impulse-response tail below this share
     flag_reach: float = 0.01  # samples this close (impulse-response tail share) to A–E count for flags
 
@@ -69,6 +73,12 @@ class FeatureParams:
             problems.append("min_patch_deg must be positive and below max_patch_deg")
         if self.search_deg < self.max_patch_deg / 2:
             problems.append("search_deg must be at least half of max_patch_deg")
+        if not 0 < self.agree_deg <= self.edge_tolerance_deg:
+            problems.append("agree_deg must be positive and at most edge_tolerance_deg")
+        if not 0 <= self.max_disagree_share <= 1:
+            problems.append("max_disagree_share must lie in [0, 1]")
+        if not self.radial_level_tolerance > 0:
+            problems.append("radial_level_tolerance must be positive")
         if self.speed_neighbours < 3 or self.speed_neighbours % 2 == 0:
             problems.append("speed_neighbours must be an odd number of at least 3")
         if not 0 < self.filter_tolerance < 1 or not 0 < self.flag_reach < 1:

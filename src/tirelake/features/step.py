@@ -20,7 +20,7 @@ from tirelake.features.extract import FeatureError, Patches, locate_patches
 from tirelake.features.inputs import RunForces, RunInfo, RunSignals
 from tirelake.features.labels import interval_means, load_setpoint
 from tirelake.features.params import FeatureParams
-from tirelake.features.patch import problem_names
+from tirelake.features.patch import doubt_names, problem_names
 from tirelake.features.revolutions import irregular_names
 from tirelake.features.table import FLAG_COLUMNS, polars_schema, window_series
 from tirelake.lake.schemas import Q_DROPOUT, Q_NAN, Q_SATURATED, Q_SPIKE
@@ -46,6 +46,7 @@ class RunFeatures:
     reasons: dict[str, int] = field(default_factory=dict)  # irregular and patch-problem causes
     seconds: float = 0.0
     daq_samples: int = 0
+    run_problem: str = ""  # why the run's patch as a whole is not trusted (empty: it is)
 
     @property
     def revolutions(self) -> int:
@@ -60,6 +61,11 @@ def _names(bits: np.ndarray, namer: object) -> list[str | None]:
     """Comma-joined cause names per row (None where no bit is set), one lookup per distinct value."""
     table = {int(b): (", ".join(namer(int(b))) or None) for b in np.unique(bits)}  # type: ignore[operator]
     return [table[int(b)] for b in bits]
+
+
+def _patch_names(bits: int) -> list[str]:
+    """Why a patch was not found (the low byte) or is doubtful (the high byte)."""
+    return problem_names(bits & 0xFF) + doubt_names(bits >> 8)
 
 
 def _labels(patches: Patches, forces: RunForces | None, fs: float) -> dict[str, np.ndarray]:
@@ -106,6 +112,7 @@ def featurize_run(
         "flag_incomplete": ~patches.complete,
         "flag_irregular": patches.irregular != 0,
         "flag_patch_not_found": ~found,
+        "flag_patch_doubtful": patches.doubt != 0,
         "flag_clipped": (patches.sample_bits & Q_SATURATED) != 0,
         "flag_dropout": (patches.sample_bits & (Q_DROPOUT | Q_SPIKE)) != 0,
         "flag_nan": (patches.sample_bits & Q_NAN) != 0,
@@ -150,7 +157,15 @@ def featurize_run(
         "irregular_reason": pl.Series(
             "irregular_reason", _names(patches.irregular, irregular_names), dtype=pl.String
         ),
-        "patch_problem": pl.Series("patch_problem", _names(patches.problem, problem_names), dtype=pl.String),
+        "patch_problem": pl.Series(
+            "patch_problem",
+            _names(patches.problem | (patches.doubt.astype(np.uint16) << 8), _patch_names),
+            dtype=pl.String,
+        ),
+        "witness_gap_deg": patches.witness_gap_deg,
+        "run_patch_problem": pl.Series(
+            "run_patch_problem", [patches.run_problem or None] * rows, dtype=pl.String
+        ),
     }
     schema = polars_schema(params.n_points)
     series = []
@@ -164,12 +179,23 @@ def featurize_run(
     flag_counts = {name: int(np.count_nonzero(flags[name])) for name in FLAG_COLUMNS}
     flag_counts["usable"] = int(np.count_nonzero(usable))
     reasons: Counter[str] = Counter()
-    for bits, namer in ((patches.irregular, irregular_names), (patches.problem, problem_names)):
+    for bits, namer in (
+        (patches.irregular, irregular_names),
+        (patches.problem, problem_names),
+        (patches.doubt, doubt_names),
+    ):
         values, counts = np.unique(bits[bits != 0], return_counts=True)
         for value, count in zip(values, counts, strict=True):
             for name in namer(int(value)):
                 reasons[name] += int(count)
-    return RunFeatures(frame, flag_counts, dict(reasons), time.perf_counter() - started, signals.n_samples)
+    return RunFeatures(
+        frame,
+        flag_counts,
+        dict(reasons),
+        time.perf_counter() - started,
+        signals.n_samples,
+        patches.run_problem,
+    )
 
 
 __all__ = ["RunFeatures", "featurize_run"]

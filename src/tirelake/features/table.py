@@ -8,7 +8,9 @@ know it. The windows are fixed-size arrays whose length depends on ``window_deg`
 Columns beyond the contract (documented in docs/features.md): ``c_sample`` (fractional DAQ sample
 of C), ``t_a_s`` / ``t_e_s`` (the window's time span, over which the labels are averaged),
 ``ax_b_g`` / ``ax_d_g`` (the low-passed circumferential peaks at B and D), ``irregular_reason``
-and ``patch_problem`` (why a revolution is irregular or its patch was not found).
+and ``patch_problem`` (why a revolution is irregular, or its patch not found or doubtful),
+``witness_gap_deg`` (C minus the radial dip's midpoint) and ``run_patch_problem`` (why the run's
+patch as a whole is not trusted; null when it is).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ FLAG_COLUMNS = (
     "flag_incomplete",
     "flag_irregular",
     "flag_patch_not_found",
+    "flag_patch_doubtful",
     "flag_clipped",
     "flag_dropout",
     "flag_nan",
@@ -34,7 +37,8 @@ FLAG_COLUMNS = (
 FLAG_MEANING = {
     "flag_incomplete": "first or last revolution of the run, or its segment reaches past the recording",
     "flag_irregular": "missing or extra index pulse, encoder counts or glitch, speed jump",
-    "flag_patch_not_found": "no clear extremes of opposite sign, implausible B-D span, or off its phase",
+    "flag_patch_not_found": "no radial dip, no clear x extremes at its edges, implausible span, or off phase",
+    "flag_patch_doubtful": "x-peak and radial-dip centres disagree by > 1°, or the run's patch is doubtful",
     "flag_clipped": "a sample near the window at the sensor's range",
     "flag_dropout": "a slip-ring dropout (zeros on all axes) or spike near the window",
     "flag_nan": "a missing (NaN) sample near the window",
@@ -78,6 +82,8 @@ def _fields(n_points: int) -> list[pa.Field]:
         pa.field("ax_d_g", F64),
         pa.field("irregular_reason", STR),
         pa.field("patch_problem", STR),
+        pa.field("witness_gap_deg", F64),
+        pa.field("run_patch_problem", STR),
     ]
 
 

@@ -135,6 +135,7 @@ def stream_config(
             counts_per_rev=int(cpr),  # type: ignore[arg-type]
             range_g=float(rng),  # type: ignore[arg-type]
             unloaded_radius_m=float(radius),
+            liner_radius_m=float(spec.tire.liner_radius_m) if spec else float("nan"),
             features=features or FeatureParams(),
         ),
         spec,

@@ -246,6 +246,7 @@ def load_run(lake: Lake, job: RunJob) -> tuple[RunSignals, RunForces | None, Run
         counts_per_rev=int(c["encoder_counts_per_rev"]),
         range_g=float(c["sensor_range_g"]),
         quality=signals["quality"].to_numpy(),
+        liner_radius_m=float(c["liner_radius_m"]),
     )
     forces = None
     if job.status == INGESTED:

@@ -46,6 +46,7 @@ class StreamConfig:
     counts_per_rev: int
     range_g: float
     unloaded_radius_m: float = float("nan")
+    liner_radius_m: float = float("nan")  # the sensor's radius: ω²r checks the radial axis (nan: not checked)
     features: FeatureParams = field(default_factory=FeatureParams)
     warmup_revs: int = 6
     filter: FilterMode = "zero-phase"
@@ -87,6 +88,7 @@ class StreamConfig:
             counts_per_rev=int(spec.encoder_counts_per_rev),
             range_g=float(spec.sensor_range_g),
             unloaded_radius_m=float(spec.tire.unloaded_radius_m),
+            liner_radius_m=float(spec.tire.liner_radius_m),
             features=features or FeatureParams(),
             **options,  # type: ignore[arg-type]
         )

@@ -18,17 +18,14 @@ import numpy as np
 import polars as pl
 
 from tirelake.features.table import FLAG_COLUMNS
+from tirelake.features.table import FLAG_MEANING as TABLE_FLAG_MEANING
 
 FORCE_COLUMNS: dict[str, str] = {"Fx": "fx_n", "Fy": "fy_n", "Fz": "fz_n"}
 # the batch table's flags, except "unlabelled" (a stream has no labels), and one of its own
 ESTIMATE_FLAGS = (*(f for f in FLAG_COLUMNS if f != "flag_unlabelled"), "flag_no_estimate")
 FLAG_MEANING = {
+    **{f: TABLE_FLAG_MEANING[f] for f in ESTIMATE_FLAGS if f in TABLE_FLAG_MEANING},
     "flag_incomplete": "before the first index pulse, or the segment reaches past the stream's ends",
-    "flag_irregular": "missing or extra index pulse, encoder counts or glitch, speed jump",
-    "flag_patch_not_found": "no clear extremes of opposite sign, implausible B-D span, or off its phase",
-    "flag_clipped": "a sample near the window at the sensor's range",
-    "flag_dropout": "a slip-ring dropout (zeros on all axes) or spike near the window",
-    "flag_nan": "a missing (NaN) sample near the window",
     "flag_no_estimate": "a model could not estimate (e.g. the RNN's history of usable revolutions is short)",
 }
 

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tirelake.features.extract import Patches
-from tirelake.features.patch import PatchPhase, patch_phase, problem_names
+from tirelake.features.patch import RUN_DOUBTFUL, PatchPhase, doubt_names, patch_phase, problem_names
 from tirelake.features.quality import sample_quality
 from tirelake.features.revolutions import ENCODER_GLITCH, SPEED_JUMP, irregular_names
 from tirelake.lake.schemas import Q_DROPOUT, Q_NAN, Q_SATURATED, Q_SPIKE
@@ -353,9 +353,11 @@ class StreamingEstimator:
         rate = _slowest_turn(enc, self.config.counts_per_rev, rate)
         axes = self._buf.view(AXES_BLOCK, start, stop)
         quality = sample_quality(axes[0], axes[1], axes[2], self.config.range_g)
+        cfg = self.config
         phase = patch_phase(
-            axes[0], enc, self.config.counts_per_rev, rate, self.config.range_g, self.config.features, quality
-        )
+            axes[0], axes[2], enc, cfg.counts_per_rev, rate, cfg.range_g, cfg.features, quality,
+            cfg.sample_rate_hz, cfg.liner_radius_m,
+        )  # fmt: skip
         return phase, rate
 
     def _adopt(self, phase: PatchPhase, rate: float, scan_from: int) -> None:
@@ -448,7 +450,7 @@ class StreamingEstimator:
             self._buf,
             centre,
             target,
-            self._phase.polarity,
+            self._phase,
             plan,
             self.config,
             self._tracker,
@@ -471,6 +473,7 @@ class StreamingEstimator:
         typ.height_b.add(passage.height_b)
         typ.height_d.add(passage.height_d)
         typ.offset_deg.add(passage.offset_deg)
+        typ.witnesses.add(passage.found, passage.disagree)
         if passage.found:
             self._failures = 0
             if not passage.irregular & ENCODER_GLITCH:
@@ -530,6 +533,7 @@ class StreamingEstimator:
             "flag_incomplete": passage.revolution < 0 or passage.at_edge,
             "flag_irregular": irregular != 0,
             "flag_patch_not_found": not passage.found,
+            "flag_patch_doubtful": passage.doubt != 0,
             "flag_clipped": bool(bits & Q_SATURATED),
             "flag_dropout": bool(bits & (Q_DROPOUT | Q_SPIKE)),
             "flag_nan": bool(bits & Q_NAN),
@@ -538,7 +542,13 @@ class StreamingEstimator:
         usable = not any(flags.values())
         reasons: list[str] = []
         if not usable:  # the usual revolution has none: no names looked up
-            reasons += [*irregular_names(irregular), *problem_names(passage.problem)]
+            reasons += [
+                *irregular_names(irregular),
+                *problem_names(passage.problem),
+                *doubt_names(passage.doubt),
+            ]
+            if passage.doubt & RUN_DOUBTFUL and self._phase is not None and self._phase.doubt:
+                reasons.append(self._phase.doubt)
             reasons += [name for bit, name in _SAMPLE_REASONS.items() if bits & bit]
             if flags["flag_incomplete"]:
                 reasons.append(

@@ -37,7 +37,7 @@ from scipy.signal import sosfilt, sosfilt_zi
 
 from tirelake.features.filters import kernel_reach, lowpass_segments, lowpass_sos, segment_length
 from tirelake.features.params import FeatureParams
-from tirelake.features.patch import AT_SEARCH_EDGE, OFF_CENTRE, SPAN, WEAK, WRONG_ORDER
+from tirelake.features.patch import DISAGREE, OFF_CENTRE, RUN_DOUBTFUL, WEAK, PatchPhase, find_patch
 from tirelake.features.quality import SPIKE_JUMP, SPIKE_LEVEL, sample_quality
 from tirelake.features.revolutions import ENCODER_GLITCH
 from tirelake.online.buffer import AXES_BLOCK, FILTERED_BLOCK, SampleBuffer
@@ -130,56 +130,6 @@ class OnlinePlan:
     @cached_property
     def offset_last(self) -> float:
         return float(self.offsets_counts[-1])
-
-
-def _parabola(y0: float, y1: float, y2: float) -> tuple[float, float]:
-    """``patch._parabola`` for one triple: vertex offset (−0.5 … 0.5) and height.
-
-    In Python floats: numpy's float32 scalars cost a call per operation; the difference from the
-    batch pipeline's float32 arithmetic is below 1e-6 of a sample.
-    """
-    curvature = y0 - 2.0 * y1 + y2
-    if curvature == 0:
-        return 0.0, y1
-    delta = min(max(0.5 * (y0 - y2) / curvature, -0.5), 0.5)
-    return delta, y1 - 0.25 * (y0 - y2) * delta
-
-
-def extremes_at(
-    row: np.ndarray, centre_col: int, search_cols: int, polarity: int, samples_per_deg: float, params
-) -> tuple[float, float, float, float, int, float, float]:
-    """``find_extremes`` for one row, without its run-median weak test (the caller has the yardstick).
-
-    Returns B's and D's columns and values, the problem bits, and both extremes' heights above the
-    search range's ends (the quantities ``find_extremes`` compares with the typical heights).
-
-    In Python floats after one ``tolist``: for a hundred values, ``max``/``index`` cost less than
-    the five numpy calls (argmax, argmin, a gather) they replace; ties resolve to the first, as
-    ``argmax`` does (the rows hold no NaN: the segment's are read as 0 before filtering).
-    """
-    lo, hi = centre_col - search_cols, centre_col + search_cols + 1
-    values = row.tolist()
-    region = values[lo:hi]
-    i_max, i_min = region.index(max(region)), region.index(min(region))
-    last = hi - lo - 1
-    problem = 0
-    if i_max in (0, last) or i_min in (0, last):
-        problem |= AT_SEARCH_EDGE
-    i_b, i_d = (i_max, i_min) if polarity > 0 else (i_min, i_max)
-    if i_b >= i_d:
-        problem |= WRONG_ORDER
-    col_b, col_d = lo + i_b, lo + i_d
-    db, vb = _parabola(values[col_b - 1], values[col_b], values[col_b + 1])
-    dd, vd = _parabola(values[col_d - 1], values[col_d], values[col_d + 1])
-    b_col, d_col = col_b + db, col_d + dd
-    span_deg = (d_col - b_col) / samples_per_deg
-    if span_deg < params.min_patch_deg or span_deg > params.max_patch_deg:
-        problem |= SPAN
-    base = 0.5 * (values[lo] + values[hi - 1])
-    height_b, height_d = polarity * (vb - base), polarity * (base - vd)
-    if height_b <= 0 or height_d <= 0:
-        problem |= WEAK
-    return b_col, d_col, vb, vd, problem, height_b, height_d
 
 
 def plan_for(rate: float, config: StreamConfig) -> OnlinePlan:
@@ -312,21 +262,50 @@ class RollingMedian:
             del self._sorted[bisect.bisect_left(self._sorted, old)]
 
 
+class RollingWitnesses:
+    """The last passages' verdicts: the stream's stand-in for the batch pipeline's run-wide shares.
+
+    The batch pipeline doubts a whole run whose patch was found in fewer than half of its
+    revolutions, or whose witnesses disagree on more than ``max_disagree_share`` of the found
+    ones (``features.extract``); the stream judges the same shares over its last passages, the
+    current one included, once at least ``MIN_JUDGED`` of them were found.
+    """
+
+    MIN_JUDGED = 5
+
+    def __init__(self, size: int):
+        self.verdicts: deque[tuple[bool, bool]] = deque(maxlen=size)
+
+    def doubtful(self, found: bool, disagree: bool, max_share: float) -> bool:
+        verdicts = [*self.verdicts, (found, disagree)]
+        n_found = sum(f for f, _ in verdicts)
+        if n_found < self.MIN_JUDGED:
+            return False
+        n_disagree = sum(f and d for f, d in verdicts)
+        return n_found < 0.5 * len(verdicts) or n_disagree > max_share * n_found
+
+    def add(self, found: bool, disagree: bool) -> None:
+        self.verdicts.append((found, disagree))
+
+
 @dataclass
 class RunningTypicals:
-    """The rolling yardsticks: extreme heights at B and D, C's offset from the phase, speed."""
+    """The rolling yardsticks: extreme heights at B and D, C's offset from the phase, speed, and
+    the witnesses' recent verdicts."""
 
     height_b: RollingMedian
     height_d: RollingMedian
     offset_deg: RollingMedian
     rate: RollingMedian
+    witnesses: RollingWitnesses
 
     @classmethod
     def empty(cls, size: int, speed_neighbours: int) -> RunningTypicals:
         """``speed_neighbours`` (params.yaml's, 5) passages judge a speed jump, as in the batch pipeline."""
         return cls(
-            RollingMedian(size), RollingMedian(size), RollingMedian(size), RollingMedian(speed_neighbours)
-        )
+            RollingMedian(size), RollingMedian(size), RollingMedian(size), RollingMedian(speed_neighbours),
+            RollingWitnesses(size),
+        )  # fmt: skip
 
 
 @dataclass
@@ -338,6 +317,8 @@ class Passage:
     at_edge: bool
     irregular: int  # revolutions.* bits
     problem: int  # patch.* bits (0 = found)
+    doubt: int  # patch.PATCH_DOUBTS bits (0 = trusted)
+    witness_gap_deg: float  # the B–D midpoint minus the radial dip's midpoint
     sample_bits: int  # lake.schemas.Q_* bits over the window and the filter's reach
     b_sample: float
     c_sample: float
@@ -355,6 +336,7 @@ class Passage:
     height_b: float = math.nan
     height_d: float = math.nan
     offset_deg: float = math.nan
+    disagree: bool = False
 
     @property
     def found(self) -> bool:
@@ -442,7 +424,7 @@ def measure_passage(
     buf: SampleBuffer,
     centre: int,
     target: float,
-    polarity: int,
+    phase: PatchPhase,
     plan: OnlinePlan,
     config: StreamConfig,
     tracker: IndexTracker,
@@ -483,18 +465,21 @@ def measure_passage(
         filtered += begun.partial
     first = plan.first_col  # segment column of filtered[:, 0]
 
-    b_col, d_col, vb, vd, problem, height_b, height_d = extremes_at(  # around the (delayed) centre
-        filtered[0], half - first, plan.search, polarity, samples_per_deg, p
-    )
-    b_col, d_col = b_col + first, d_col + first
+    ext = find_patch(  # around the (delayed) centre: the batch pipeline's function, on one row
+        filtered[0:1], filtered[2:3], half - first, plan.search, (0, filtered.shape[1] - 1), phase,
+        np.array([samples_per_deg]), np.array([rate]), p,
+    )  # fmt: skip
+    problem = int(ext.problem[0])
+    height_b, height_d = float(ext.height_b[0]), float(ext.height_d[0])
     typical_b = typicals.height_b.median(height_b)
     typical_d = typicals.height_d.median(height_d)
     if (typical_b is not None and height_b <= p.min_peak_fraction * max(typical_b, 0.0)) or (
         typical_d is not None and height_d <= p.min_peak_fraction * max(typical_d, 0.0)
     ):
         problem |= WEAK
-    b_sample, d_sample = start + b_col, start + d_col
-    c_sample = 0.5 * (b_sample + d_sample)
+    b_sample, d_sample = start + first + float(ext.b_col[0]), start + first + float(ext.d_col[0])
+    vb, vd = float(ext.b_value[0]), float(ext.d_value[0])
+    c_sample = start + first + float(ext.c_col[0])
     offset_deg = (c_sample - centre) / samples_per_deg
     clean_offset = offset_deg if problem == 0 else math.nan  # what the typical offset is made of
     typical_offset = typicals.offset_deg.median(clean_offset)
@@ -503,7 +488,7 @@ def measure_passage(
 
     theta_b = offset + rate * (b_sample - centre)
     theta_d = offset + rate * (d_sample - centre)
-    theta_c = 0.5 * (theta_b + theta_d) if problem == 0 else target
+    theta_c = offset + rate * (c_sample - centre) if problem == 0 else target
     revolution, start_counts, irregular = tracker.locate(theta_c)
     to_deg = 360.0 / cpr
     # the window's points as fractional columns of the filtered block, the three axes end to end
@@ -532,6 +517,10 @@ def measure_passage(
     if glitch:
         irregular |= ENCODER_GLITCH
     found = problem == 0
+    disagree = found and bool(ext.disagree[0])
+    doubt = DISAGREE if disagree else 0
+    if found and (phase.doubt or typicals.witnesses.doubtful(found, disagree, p.max_disagree_share)):
+        doubt |= RUN_DOUBTFUL
     nan = 1.0 if found else math.nan
     return Passage(
         centre=centre,
@@ -539,6 +528,8 @@ def measure_passage(
         at_edge=at_edge,
         irregular=irregular,
         problem=problem,
+        doubt=doubt,
+        witness_gap_deg=float(ext.gap_deg[0]) * nan,
         sample_bits=sample_bits,
         b_sample=b_sample * nan,
         c_sample=c_sample * nan,
@@ -556,6 +547,7 @@ def measure_passage(
         height_b=height_b,
         height_d=height_d,
         offset_deg=clean_offset,
+        disagree=disagree,
     )
 
 
@@ -566,6 +558,7 @@ __all__ = [
     "Passage",
     "PassageStart",
     "RollingMedian",
+    "RollingWitnesses",
     "RunningTypicals",
     "begin_passage",
     "causal_reach",

@@ -79,7 +79,7 @@ def online_table(
         signals, forces, info = load_run(lake, job)
         config = StreamConfig(
             signals.sample_rate_hz, signals.counts_per_rev, signals.range_g, info.unloaded_radius_m,
-            features or FeatureParams(), filter=filter,
+            liner_radius_m=signals.liner_radius_m, features=features or FeatureParams(), filter=filter,
         )  # fmt: skip
         frame = stream_run_table(signals, forces, config, chunk_samples)
         labels = ("fx_n", "fy_n", "fz_n")

@@ -61,6 +61,14 @@ class SensorChainParams:
     yaw_deg_range: tuple[float, float] = _param(
         (1.0, 3.0), "[E] physics.md §5 mounting misalignment 1–3° (yaw)"
     )
+    mount_reversed: bool = _param(
+        False, "[E] the sensor glued the other way round: x against the rolling direction, y to the left"
+    )
+    sensor_angle_deg: float = _param(
+        180.0,
+        "[E] where the sensor is glued: its angle after the encoder's index mark, i.e. where the patch "
+        "centre passes it (180: mid-revolution; a few degrees below 360: just before the index)",
+    )
     encoder_offset_enabled: bool = _param(True, "switch")
     encoder_offset_max_deg: float = _param(
         4.0, "[E] physics.md §5: angular offset vs encoder zero, a few degrees"
@@ -264,8 +272,8 @@ def draw_run_sensor(
 
 
 def _sensor_transfer(mount: SensorMount, run_state: RunSensorState, p: SensorChainParams) -> np.ndarray:
-    """The 3×3 matrix of the enabled static effects: gain · cross-axis · tilt."""
-    matrix = np.eye(3)
+    """The 3×3 matrix of the enabled static effects: gain · cross-axis · tilt (· the reversal)."""
+    matrix = np.diag([-1.0, -1.0, 1.0]) if p.mount_reversed else np.eye(3)  # 180° about the radial axis
     if p.tilt_enabled:
         matrix = np.asarray(mount.tilt_matrix, dtype=np.float64) @ matrix
     if p.cross_axis_enabled:

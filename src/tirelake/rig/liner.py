@@ -51,6 +51,9 @@ class LinerParams:
     edge_width_m: float = 0.008  # tanh smoothing width w of the edge steps [E] §2.2 (5-10 mm)
     liner_offset_m: float = 0.004  # h, liner inside the belt neutral axis [E] §2.2 (4-8 mm)
     lobe_decay_fraction: float = 0.25  # tanh width of the lobe's decay, as a fraction of ℓ_b [E]
+    # Liner variants (``rig.variants``): real liners differ from this one shape.
+    exit_edge_width_m: float | None = None  # the exit step's tanh width; None: ``edge_width_m``
+    lobe_asymmetry: float = 0.0  # entry lobe c·(1 − k), exit lobe c·(1 + k), whatever Fx [E]
 
     # Gravity (specific force: + g·cos θ radial, + g·sin θ circumferential).
     gravity: bool = True
@@ -219,6 +222,7 @@ def _liner_block(
     # Far from the patch the belt is a circle: κ = 1/R_b, κ' = 0, θ = ψ. Only the samples within
     # reach of the edge terms (their tanh tails below 1e-5 of the signal) need the full model.
     d_max = 2.0 * p.lobe_decay_fraction * float(max(c_b.max(), c_d.max()))
+    d_max = max(d_max, p.edge_width_m, p.exit_edge_width_m or 0.0)
     reach = float(max(a_b.max(), a_d.max())) + float(max(c_b.max(), c_d.max())) + 6.5 * d_max
     near = np.flatnonzero(np.abs(sigma) < reach)
     kappa = np.full(sigma.shape, 1.0 / r_b)
@@ -263,26 +267,28 @@ def _bending(
     (a difference of the two steps would leak a concave tail into it), peaks just outside the edge
     and returns the turning a/R_b over ℓ_b = 2c.
     """
-    w = p.edge_width_m
+    w_b = p.edge_width_m
+    w_d = p.edge_width_m if p.exit_edge_width_m is None else p.exit_edge_width_m
     d_b, d_d = 2.0 * p.lobe_decay_fraction * c_b, 2.0 * p.lobe_decay_fraction * c_d
-    t_d = _tanh((a_d - sigma) / w)
-    t_b = _tanh((sigma + a_b) / w)
+    t_d = _tanh((a_d - sigma) / w_d)
+    t_b = _tanh((sigma + a_b) / w_b)
     t_dd = _tanh((sigma - a_d - c_d) / d_d)
     t_bd = _tanh((-sigma - a_b - c_b) / d_b)
     patch = 0.5 * (t_d + t_b)
-    dpatch = (t_d * t_d - t_b * t_b) / (2.0 * w)
+    slope_d, slope_b = (1.0 - t_d * t_d) / (2.0 * w_d), (1.0 - t_b * t_b) / (2.0 * w_b)
+    dpatch = slope_b - slope_d
     rise_d, fall_d = 0.5 * (1.0 - t_d), 0.5 * (1.0 - t_dd)
     rise_b, fall_b = 0.5 * (1.0 - t_b), 0.5 * (1.0 - t_bd)
     lobe_d = rise_d * fall_d / c_d
     lobe_b = rise_b * fall_b / c_b
-    dlobe_d = ((1.0 - t_d * t_d) / (2.0 * w) * fall_d - rise_d * (1.0 - t_dd * t_dd) / (2.0 * d_d)) / c_d
-    dlobe_b = (-(1.0 - t_b * t_b) / (2.0 * w) * fall_b + rise_b * (1.0 - t_bd * t_bd) / (2.0 * d_b)) / c_b
+    dlobe_d = (slope_d * fall_d - rise_d * (1.0 - t_dd * t_dd) / (2.0 * d_d)) / c_d
+    dlobe_b = (-slope_b * fall_b + rise_b * (1.0 - t_bd * t_bd) / (2.0 * d_b)) / c_b
     kappa = (1.0 - patch + a_d * lobe_d + a_b * lobe_b) / r_b
     dkappa = (-dpatch + a_d * dlobe_d + a_b * dlobe_b) / r_b
     theta = None
     if p.gravity:  # a 1 g term: single precision is ample (angle error ~1e-7 rad) and twice as fast
         f32 = [np.asarray(v, dtype=np.float32) for v in (sigma, a_b, a_d, c_b, c_d, d_b, d_d)]
-        theta = _tangent_angle(*f32, w, r_b)
+        theta = _tangent_angle(*f32, w_b, w_d, r_b)
     return kappa, dkappa, patch, theta
 
 
@@ -292,12 +298,16 @@ def _lobe_lengths(fx_over_fz: Array, p: LinerParams) -> tuple[Array, Array]:
     Driving raises the belt tension on the entry side (the sidewalls feed the torque in all round,
     the road takes it out in the patch), which stiffens the belt there: a longer, lower entry
     transition and a shorter, sharper exit one. Braking the other way round.
+
+    A static ``lobe_asymmetry`` (a liner whose two transitions differ whatever the torque) shortens
+    the entry lobe and lengthens the exit one: a taller, sharper entry lobe, so the two edges'
+    steps (and the B and D peaks) differ in height.
     """
     c = 0.5 * p.bending_length_m
-    if not p.fx_asymmetry:
-        one = np.ones_like(fx_over_fz)
-        return c * one, c * one
-    k = np.clip(p.fx_asymmetry_gain * fx_over_fz, -0.5, 0.5)
+    k = np.full_like(fx_over_fz, -float(p.lobe_asymmetry))
+    if p.fx_asymmetry:
+        k = k + p.fx_asymmetry_gain * fx_over_fz
+    k = np.clip(k, -0.6, 0.6)
     return c * (1.0 + k), c * (1.0 - k)
 
 
@@ -324,7 +334,8 @@ def _tangent_angle(
     c_d: Array,
     d_b: Array,
     d_d: Array,
-    w: float,
+    w_b: float,
+    w_d: float,
     r_b: float,
 ) -> Array:
     """θ(σ) = ∫₀^σ κ: the liner's tangent angle from the bottom, in closed form (for gravity).
@@ -333,8 +344,8 @@ def _tangent_angle(
     which has a closed antiderivative and differs from the product form only by a tail of weight
     ≈ e^(−2c/d) inside the patch: an angle error below 10⁻³ rad, i.e. below 1 mg of gravity.
     """
-    int_t_d = -_log_cosh(sigma - a_d, w) + _log_cosh(a_d, w)
-    int_t_b = _log_cosh(sigma + a_b, w) - _log_cosh(a_b, w)
+    int_t_d = -_log_cosh(sigma - a_d, w_d) + _log_cosh(a_d, w_d)
+    int_t_b = _log_cosh(sigma + a_b, w_b) - _log_cosh(a_b, w_b)
     int_t_dd = _log_cosh(sigma - a_d - c_d, d_d) - _log_cosh(a_d + c_d, d_d)
     int_t_bd = -(_log_cosh(sigma + a_b + c_b, d_b) - _log_cosh(a_b + c_b, d_b))
     int_patch = 0.5 * (int_t_d + int_t_b)

@@ -49,6 +49,8 @@ class Preset:
     min_program_s: float  # the clock fit needs a few one-second sync pulses after the start pulse
     cornering_days: tuple[int, ...] = (2, 3)
     driving_days: tuple[int, ...] = (2, 3)
+    load_scale: float = 1.0  # every load (and drive torque) of Table 1 times this (``rig.variants``)
+    pressure_kpa: float = PRESSURE_KPA
 
 
 _DAYS = (dt.date(2019, 6, 10), dt.date(2019, 6, 11), dt.date(2019, 6, 12))
@@ -118,7 +120,7 @@ def build_plan(preset: Preset) -> list[PlanRow]:
                 maneuver=maneuver,
                 profile=profile,
                 speed_kph=speed,
-                pressure_kpa=PRESSURE_KPA,
+                pressure_kpa=preset.pressure_kpa,
                 load_n=Setpoints.parse(load),
                 slip_angle_deg=Setpoints.parse(slip),
                 torque_nm=Setpoints.parse(torque),
@@ -127,12 +129,13 @@ def build_plan(preset: Preset) -> list[PlanRow]:
             )
         )
 
-    step_loads = "|".join(f"{v:g}" for v in STEP_LOADS_N)
-    tri_load = f"{TRIANGULAR_LOAD_N[0]:g}:{TRIANGULAR_LOAD_N[1]:g}"
+    scale = preset.load_scale
+    step_loads = "|".join(f"{v * scale:g}" for v in STEP_LOADS_N)
+    tri_load = f"{TRIANGULAR_LOAD_N[0] * scale:g}:{TRIANGULAR_LOAD_N[1] * scale:g}"
     slips = [-m for m in reversed(SLIP_MAGNITUDES_DEG)] + list(SLIP_MAGNITUDES_DEG)
     step_slips = "|".join(f"{v:g}" for v in slips)
     tri_slip = f"{TRIANGULAR_SLIP_DEG[0]:g}:{TRIANGULAR_SLIP_DEG[1]:g}"
-    torques = "|".join(f"{v:g}" for v in DRIVE_TORQUES_NM)
+    torques = "|".join(f"{v * scale:g}" for v in DRIVE_TORQUES_NM)  # the same Fx/Fz
     for day_no in range(1, len(preset.days) + 1):
         d = f"d{day_no}"
         for speed in FREE_ROLLING_SPEEDS_KPH:
@@ -165,7 +168,7 @@ def build_plan(preset: Preset) -> list[PlanRow]:
             repeat = preset.cornering_days.index(day_no) + 1
             for speed in CORNERING_SPEEDS_KPH:
                 v = f"v{speed:03.0f}"
-                for load in STEP_LOADS_N:
+                for load in (v * scale for v in STEP_LOADS_N):
                     z = f"fz{load:04.0f}"
                     add(
                         day_no,
@@ -200,7 +203,7 @@ def build_plan(preset: Preset) -> list[PlanRow]:
                     "driving",
                     "step",
                     speed,
-                    f"{DRIVING_LOAD_N:g}",
+                    f"{DRIVING_LOAD_N * scale:g}",
                     "0",
                     torques,
                     repeat,

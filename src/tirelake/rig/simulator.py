@@ -42,6 +42,7 @@ from tirelake.rig.flattrac_io import FlatTracRecording, write_flattrac_dat
 from tirelake.rig.schedule import PRESETS, Preset, Program, build_plan, build_program
 from tirelake.rig.tdms_io import DaqRecording, write_daq_tdms
 from tirelake.rig.test_plan import PlanRow, write_test_plan
+from tirelake.rig.variants import apply_variants
 
 SIMULATOR_VERSION = "1"
 G = 9.80665
@@ -282,12 +283,14 @@ def _true_state(
     r_e = tire_model.effective_rolling_radius_m(load, pressure, tire, speed_mps=belt)
     windup = tire_model.windup_rad(torque, tire) if cfg.liner.windup else np.zeros_like(torque)
     theta0 = float(rng.uniform(0.0, 2.0 * math.pi))
+    glued = math.radians(cfg.sensor.sensor_angle_deg)
 
     def rotation(speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         omega = speed * (1.0 + slip_ratio) / r_e
         theta = theta0 + np.concatenate([[0.0], np.cumsum(0.5 * (omega[1:] + omega[:-1]) * dt_s)])
-        # The index fires with the sensor (nominally) at the top, so the patch sits mid-revolution.
-        psi = theta - math.pi + mount.encoder_zero_offset_rad - windup
+        # The patch centre passes the sensor ``sensor_angle_deg`` after the index (180: the index
+        # fires with the sensor at the top, the patch mid-revolution), give or take the mount offset.
+        psi = theta - glued + mount.encoder_zero_offset_rad - windup
         rev = np.floor((psi + math.pi) / (2.0 * math.pi)).astype(np.int64)
         return omega, theta, rev - rev[0]
 
@@ -297,7 +300,7 @@ def _true_state(
     speed = belt * var["belt_speed_scale"][nominal_rev]
     omega, theta_rim, sensor_rev = rotation(speed)
     sensor_rev = np.minimum(sensor_rev, n_revs - 1)
-    psi_unwrapped = theta_rim - math.pi + mount.encoder_zero_offset_rad - windup
+    psi_unwrapped = theta_rim - glued + mount.encoder_zero_offset_rad - windup
     fz = load + var["rfv_amplitude_n"][sensor_rev] * np.cos(theta_rim + var["rfv_phase_rad"][sensor_rev])
     half_length = (
         tire_model.contact_half_length_m(fz, pressure, tire, speed_mps=speed)
@@ -561,19 +564,21 @@ def simulate(
     runs: Sequence[str] | None = None,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
+    variants: Sequence[str] = (),
 ) -> SimulationResult:
     """Write a complete campaign folder (and optionally its ground truth) for a preset.
 
     ``days`` (1-based) and ``runs`` select part of the matrix, e.g. to rehearse one day. The run
     ids, random streams and bytes of the selected runs are those of the full campaign.
+    ``variants`` (``rig.variants``) change the liner signal, the mount or the loads; they are
+    recorded in campaign.yaml's ``simulated`` section.
     """
     started = time.perf_counter()
     if preset not in PRESETS:
         raise BadInputError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed >= 2**63:
         raise BadInputError(f"bad seed {seed!r}: the seed is a whole number from 0 to 2^63 - 1")
-    chosen = PRESETS[preset]
-    cfg = config or SimulatorConfig()
+    cfg, chosen = apply_variants(variants, config or SimulatorConfig(), PRESETS[preset])
     if cfg.variability.rfv_phase_rad is None:  # non-uniformity belongs to the tire: one phase per campaign
         phase = float(np.random.default_rng([seed, _STREAM_TIRE]).uniform(0.0, 2.0 * math.pi))
         cfg = replace(cfg, variability=replace(cfg.variability, rfv_phase_rad=phase))
@@ -582,7 +587,12 @@ def simulate(
         spec,
         raw=spec.to_document()
         | {
-            "simulated": {"preset": preset, "seed": seed, "simulator_version": SIMULATOR_VERSION},
+            "simulated": {
+                "preset": preset,
+                "seed": seed,
+                "simulator_version": SIMULATOR_VERSION,
+                **({"variants": list(variants)} if variants else {}),
+            },
         },
     )
     out_dir = Path(out)
