@@ -43,6 +43,9 @@ stages:
       - data/lake/forces
       - data/lake/campaigns
       - src/tirelake/features
+      - src/tirelake/flows/featurize.py
+      - src/tirelake/cli/featurize.py
+      - src/tirelake/lake
     params:
       - featurize.cutoff_hz
       - featurize.filter_order

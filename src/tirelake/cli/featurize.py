@@ -132,7 +132,8 @@ def _progress(quiet: bool) -> Progress:
 
 
 def print_summary(console: Console, summary: FeaturizeSummary, quiet: bool = False) -> None:
-    """The headline, then how many revolutions each flag (and each cause) took out, then failed runs."""
+    """The headline, then how many revolutions each flag (and each cause) took out, then the runs
+    whose patch cannot be trusted, then failed runs."""
     console.print(summary.headline())
     if quiet:
         return
@@ -142,6 +143,8 @@ def print_summary(console: Console, summary: FeaturizeSummary, quiet: bool = Fal
     for row in summary.flag_rows():
         table.add_row(row["flag"], str(row["revolutions"]), row["meaning"])
     console.print(table)
+    for r in summary.doubtful():
+        console.print(f"doubtful patch, not used: {r.day}/{r.run}: {r.patch_doubt}")
     failed = [r for r in summary.results if r.action == "failed"]
     for r in failed:
         console.print(f"failed: {r.day}/{r.run}: {r.reason}")

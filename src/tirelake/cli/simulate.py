@@ -84,6 +84,14 @@ def register(app: typer.Typer) -> None:
         ] = None,
         flattrac_rate: Annotated[float | None, typer.Option(help="Flat-Trac sample rate [Hz]")] = None,
         encoder_cpr: Annotated[int | None, typer.Option(help="Encoder counts per revolution")] = None,
+        variants: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--variant",
+                help="A liner or mount variant (repeatable, they compose): standard, excess-curvature, "
+                "asymmetric, short-patch, reversed, near-index; see docs/simulator.md",
+            ),
+        ] = None,
         figures: Annotated[
             Path | None, typer.Option(help="Draw the overview figures into this folder")
         ] = None,
@@ -104,6 +112,7 @@ def register(app: typer.Typer) -> None:
         from tirelake.rig.plots import plot_campaign
         from tirelake.rig.schedule import PRESETS, build_plan
         from tirelake.rig.simulator import SimulatorConfig, default_campaign, simulate
+        from tirelake.rig.variants import apply_variants, variant
 
         config = _apply_settings(SimulatorConfig(), settings or [])
         if list_params:
@@ -128,8 +137,10 @@ def register(app: typer.Typer) -> None:
         for key, value in overrides.items():
             if value <= 0:
                 raise BadInputError(f"--{key.replace('_', '-')} must be positive (got {value})")
+        for name in variants or ():
+            variant(name)  # an unknown name is refused before anything is simulated
         campaign = default_campaign(preset, **overrides)
-        n_runs = len(build_plan(PRESETS[preset]))
+        n_runs = len(build_plan(apply_variants(variants or (), config, PRESETS[preset])[1]))
         console = Console(stderr=True)
         with Progress(
             "[progress.description]{task.description}",
@@ -152,6 +163,7 @@ def register(app: typer.Typer) -> None:
                 runs=runs or None,
                 workers=workers,
                 progress=lambda _run: bar.advance(task),
+                variants=tuple(variants or ()),
             )
         typer.echo(
             f"simulated {len(result.plan)} runs of campaign {result.campaign.campaign_id} "

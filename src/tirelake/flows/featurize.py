@@ -110,6 +110,7 @@ class RunResult:
     seconds: float = 0.0
     daq_samples: int = 0
     internal: bool = False  # failed on a bug or the machine, not on the data
+    patch_doubt: str | None = None  # why the run's contact patch as a whole is not trusted
 
     def row(self) -> dict[str, Any]:
         return {
@@ -121,6 +122,7 @@ class RunResult:
             "flagged": self.revolutions - self.usable,
             "why": ", ".join(f"{k} {v}" for k, v in sorted(self.reasons.items())),
             "reason": self.reason or "",
+            "patch_doubt": self.patch_doubt or "",
         }
 
 
@@ -154,6 +156,10 @@ class FeaturizeSummary:
     def usable(self) -> int:
         return sum(r.usable for r in self.results)
 
+    def doubtful(self) -> list[RunResult]:
+        """The runs whose patch as a whole cannot be trusted (their revolutions are not usable)."""
+        return [r for r in self.results if r.patch_doubt]
+
     @property
     def exit_code(self) -> int:
         return 1 if any(r.internal for r in self.results) else 0
@@ -171,7 +177,8 @@ class FeaturizeSummary:
         return (
             f"campaign {self.campaign}: {len(self.results)} runs ({acts or 'nothing to do'}), "
             f"{self.revolutions} revolutions, {self.usable} usable, {self.revolutions - self.usable} flagged "
-            f"in {self.seconds:.1f} s ({rate:.1f} M samples/s featurized)"
+            + (f"({len(self.doubtful())} runs with a doubtful patch) " if self.doubtful() else "")
+            + f"in {self.seconds:.1f} s ({rate:.1f} M samples/s featurized)"
         )
 
     def flag_rows(self) -> list[dict[str, Any]]:
@@ -197,6 +204,9 @@ class FeaturizeSummary:
             "flags": self.flag_counts(),
             "reasons": self.reasons(),
             "runs": [r.row() for r in self.results],
+            "doubtful_runs": [
+                {"day": r.day.isoformat(), "run": r.run, "why": r.patch_doubt} for r in self.doubtful()
+            ],
             "seconds": self.seconds,
         }
 
@@ -290,18 +300,22 @@ def _stored_key(lake: Lake, job: RunJob) -> str | None:
 
 def _stored_counts(lake: Lake, job: RunJob) -> RunResult:
     """What a kept partition holds, for the summary (flags are re-counted from the file)."""
-    columns = [*FLAG_COLUMNS, "usable", "irregular_reason", "patch_problem"]
+    columns = [*FLAG_COLUMNS, "usable", "irregular_reason", "patch_problem", "run_patch_problem"]
     frame = pl.read_parquet(
         source(lake, *store.part_parts(TABLE, job.keys)),
         columns=columns,
         storage_options=storage_options(lake),
     )
+    doubts = frame["run_patch_problem"].drop_nulls()
     counts = {name: int(frame[name].sum()) for name in (*FLAG_COLUMNS, "usable")}
     reasons: Counter[str] = Counter()
     for column in ("irregular_reason", "patch_problem"):
         for text in frame[column].drop_nulls().to_list():
             reasons.update(part.strip() for part in text.split(","))
-    return RunResult(job.day, job.run, ACTION_SKIPPED, frame.height, counts["usable"], counts, dict(reasons))
+    return RunResult(
+        job.day, job.run, ACTION_SKIPPED, frame.height, counts["usable"], counts, dict(reasons),
+        patch_doubt=doubts[0] if doubts.len() else None,
+    )  # fmt: skip
 
 
 def featurize_lake_run(lake: Lake, job: RunJob, params: FeatureParams, force: bool = False) -> RunResult:
@@ -335,6 +349,7 @@ def featurize_lake_run(lake: Lake, job: RunJob, params: FeatureParams, force: bo
     return RunResult(
         job.day, job.run, ACTION_FEATURIZED, features.revolutions, features.usable, features.flag_counts,
         features.reasons, None, time.perf_counter() - started, signals.n_samples,
+        patch_doubt=features.run_problem or None,
     )  # fmt: skip
 
 

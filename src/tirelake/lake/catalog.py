@@ -1,7 +1,8 @@
 """The DuckDB catalog: SQL views over the lake, for ``tirelake query`` and ad-hoc questions.
 
 Views: ``runs`` (every commit record, quarantined runs included, so ``query`` can list them and
-why), ``campaigns``, and ``signals`` / ``forces`` over *committed* runs only (the same rule as
+why; once featurized, with its revolution counts and featurize's doubt about its patch, if any),
+``campaigns``, and ``signals`` / ``forces`` over *committed* runs only (the same rule as
 ``lake.scan``: a run's data counts once its runs row says so). Tables a later step adds (e.g.
 ``revolutions``) get a view too, as soon as their folder holds files. ``<table>_all`` views show
 every file, committed or not, for debugging an interrupted ingest.
@@ -141,6 +142,7 @@ def connect(lake: str | Lake) -> duckdb.DuckDBPyConnection:
                 con.execute(
                     f"CREATE VIEW {_ident(folder.name)} AS {_raw_view_sql(lake, folder.name, keys, None)}"
                 )
+    _runs_with_features(con)
     return con
 
 
@@ -167,6 +169,7 @@ def _connect_object_store(lake: S3Lake) -> duckdb.DuckDBPyConnection:
         if name not in declared and keys and listing.files(name, len(keys)):
             con.register(f"_arrow_{name}", listing.dataset(name, keys, None))
             con.execute(f"CREATE VIEW {_ident(name)} AS SELECT * FROM {_ident('_arrow_' + name)}")
+    _runs_with_features(con)
     return con
 
 
@@ -184,6 +187,28 @@ def _committed_views(con: duckdb.DuckDBPyConnection, declared: dict[str, TableSp
             f"(SELECT {keys} FROM {_ident(RUNS.name + '_all')} WHERE status IN ({statuses})) AS c "
             f"USING ({keys})"
         )
+
+
+def _runs_with_features(con: duckdb.DuckDBPyConnection) -> None:
+    """Once the lake holds revolutions, ``runs`` also says what featurize made of each run.
+
+    Three columns are added: ``revolutions`` and ``usable_revolutions`` (counts), and
+    ``patch_doubt``, featurize's sentence on why the run's contact patch as a whole cannot be
+    trusted (null when it can, or before the run was featurized). The ingest's ``runs`` table is
+    not changed: featurize's verdict lives in its own table and is joined here.
+    """
+    if "revolutions" not in views(con):
+        return
+    columns = {row[0] for row in con.execute("DESCRIBE revolutions").fetchall()}
+    if not {"campaign", "day", "run", "usable"} <= columns:
+        return
+    doubt = "any_value(run_patch_problem)" if "run_patch_problem" in columns else "CAST(NULL AS VARCHAR)"
+    con.execute(
+        "CREATE OR REPLACE VIEW runs AS SELECT r.*, f.revolutions, f.usable_revolutions, f.patch_doubt "
+        "FROM runs_all AS r LEFT JOIN (SELECT campaign, day, run, count(*) AS revolutions, "
+        f"count(*) FILTER (WHERE usable) AS usable_revolutions, {doubt} AS patch_doubt "
+        "FROM revolutions GROUP BY campaign, day, run) AS f USING (campaign, day, run)"
+    )
 
 
 def views(con: duckdb.DuckDBPyConnection) -> list[str]:
