@@ -11,33 +11,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from benchmarks import truth as sim_runs
 
 from tirelake.rig.simulator import SimulatorConfig, simulate
 
 SPEED_RUNS = ("d1_fr_v030_step", "d1_fr_v060_step", "d1_fr_v090_step")
 NOISY_RUNS = (*SPEED_RUNS, "d2_dr_v030_step", "d2_co_v060_fz4160_step")
 SEED = 11
-
-
-def _load_helpers():  # returns the module
-    """tests/features/sim_runs.py, importable whatever pytest's import mode."""
-    name = "tirelake_tests_feature_sim_runs"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("sim_runs.py"))
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-sim_runs = _load_helpers()
 
 
 def clean_config() -> SimulatorConfig:

@@ -177,7 +177,7 @@ class FeaturizeSummary:
         return (
             f"campaign {self.campaign}: {len(self.results)} runs ({acts or 'nothing to do'}), "
             f"{self.revolutions} revolutions, {self.usable} usable, {self.revolutions - self.usable} flagged "
-            + (f"({len(self.doubtful())} runs with a doubtful patch) " if self.doubtful() else "")
+            + (f"({_runs(len(self.doubtful()))} with a doubtful patch) " if self.doubtful() else "")
             + f"in {self.seconds:.1f} s ({rate:.1f} M samples/s featurized)"
         )
 
@@ -209,6 +209,10 @@ class FeaturizeSummary:
             ],
             "seconds": self.seconds,
         }
+
+
+def _runs(n: int) -> str:
+    return f"{n} run" if n == 1 else f"{n} runs"
 
 
 # ------------------------------------------------------------------------------------- the lake

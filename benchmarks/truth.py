@@ -1,8 +1,9 @@
 """Runs of a simulated campaign as featurize inputs, straight from the rig's files and the ground truth.
 
-The lake path (ingest, then featurize) is tested end to end elsewhere; these tests feed the pure
-core directly, with the Flat-Trac's times put on the DAQ clock by the simulator's own clock
-mapping (t_daq = offset + scale · t_ft), so label errors measure featurize alone, not the clock fit.
+For the features tests and the patch-variants benchmark. The lake path (ingest, then featurize)
+is tested end to end elsewhere; these feed the pure core directly, with the Flat-Trac's times put
+on the DAQ clock by the simulator's own clock mapping (t_daq = offset + scale · t_ft), so label
+errors measure featurize alone, not the clock fit.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def match_truth(frame: pl.DataFrame, truth: pl.DataFrame, fs: float) -> pl.DataF
         pl.all().exclude("sample_center", "campaign", "day", "run", "revolution").name.prefix("true_"),
     )
     joined = found.join_asof(truth, left_on="c_sample", right_on="sample_center", strategy="nearest")
-    return joined.with_columns(
+    return joined.with_columns(  # the true patch's own centre: the midpoint of its true edges B and D
         true_mid_deg=pl.col("true_encoder_center_deg")
         + (pl.col("true_exit_deg") - pl.col("true_entry_deg")) / 2
     ).filter(
