@@ -173,9 +173,8 @@ def test_a_doubtful_run_is_shown_by_featurize_and_runs_and_left_out_of_training(
     shows it, and the training dataset holds none of its revolutions."""
     import shutil
 
-    from typer.testing import CliRunner
-
     import typer
+    from typer.testing import CliRunner
 
     from tirelake.cli import featurize, query
     from tirelake.ingest import ingest_campaign

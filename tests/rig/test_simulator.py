@@ -149,6 +149,7 @@ def test_no_space_left_is_a_clear_error_and_leaves_nothing(
         (["--seed", "-1"], "bad seed"),
         (["--seed", "abc"], "seed"),
         (["--set", "liner.nonsense=1"], "no parameter 'nonsense'"),
+        (["--variant", "bumpy"], "unknown liner variant 'bumpy'"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:

@@ -2,11 +2,11 @@
 
 ``features.extract.locate_patches`` does, for all passages of a run at once: one fixed-length
 segment around each passage, the zero-phase 400 Hz low-pass of the segment (FFT × |H|², exact
-inside the filter's margin), B and D by argmax/argmin over the search range with a parabola, an
-encoder line through the counts around the passage, C and the window's angles turned into
-fractional samples on that line, the three axes read there by linear interpolation. Here the same
-functions (``lowpass_segments``, ``find_extremes``, ``fit_lines``, ``sample_quality``) run on one
-passage as soon as its segment has arrived.
+inside the filter's margin), the patch's two witnesses (the radial dip's edges, B and D near them:
+``patch.find_patch``), an encoder line through the counts around the passage, C and the window's
+angles turned into fractional samples on that line, the three axes read there by linear
+interpolation. Here the same functions (``lowpass_segments``, ``find_patch``, ``fit_lines``,
+``sample_quality``) run on one passage as soon as its segment has arrived.
 
 What the batch pipeline takes from the whole run, the stream takes from its past:
 
@@ -14,7 +14,9 @@ What the batch pipeline takes from the whole run, the stream takes from its past
   slowest revolution, and re-sized when the wheel slows down or speeds up;
 * the yardsticks of two checks are rolling medians over the last passages (``RollingMedian``)
   instead of run medians: an extreme weaker than ``min_peak_fraction`` of the typical one, and a
-  centre more than ``recentre_deg`` off the typical offset from the patch phase.
+  centre more than ``recentre_deg`` off the typical offset from the patch phase;
+* whether the run's patch as a whole is doubtful (too many passages whose witnesses disagree, too
+  few found) is judged over the last passages (``RollingWitnesses``), not the whole run.
 
 A passage is measured in two steps (``PassageStart``): the encoder line and the filter's product
 over all but the segment's last few columns a few samples before it is complete, the rest at the

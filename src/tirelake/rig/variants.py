@@ -48,8 +48,8 @@ VARIANTS: dict[str, Variant] = {
         ),
         Variant(
             "asymmetric",
-            "unequal edges (a taller, sharper entry lobe, a 2.5× wider exit step): the D peak about "
-            "half the B peak, and the extreme outside B deeper than D itself in the average",
+            "unequal edges (a taller, sharper entry lobe, a 2.5× wider exit step): the D peak 0.44 of "
+            "the B peak, the extreme outside B two thirds as deep as D",
             liner={"lobe_asymmetry": 0.3, "exit_edge_width_m": 0.02},
         ),
         Variant(
