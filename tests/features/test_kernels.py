@@ -113,7 +113,7 @@ def test_patch_witnesses_is_the_plain_loop() -> None:
         phase = SimpleNamespace(polarity=polarity)
         out, problem, disagree = np.empty((1, 9)), np.zeros(1, np.uint8), np.zeros(1, bool)
         patch_witnesses(
-            x[None], z[None], lo, hi, 4, length - 5, leak, 1.0, np.array([0.5 * level]), polarity,
+            x[None], z[None], lo, hi, 4, length - 5, leak, 1.0, 0.5 * level, np.array([1.0]), polarity,
             np.array([10.0]), tolerance / 10.0, (0.0, 1e9), 1e9, out, problem, disagree,
         )  # fmt: skip
         x_plain = x.astype(np.float64) - leak * z.astype(np.float64)

@@ -3,19 +3,21 @@
 Nothing here loops over revolutions in Python. The shape of the computation:
 
 1. revolutions from the index and counts (``revolutions.build_revolution_grid``);
-2. the run's patch phase from a synchronous average (``patch.patch_phase``), hence the sample of
-   every passage of the patch centre (one ``searchsorted`` over the counts);
+2. the run's patch phase from synchronous averages of ax and az (``patch.patch_phase``), hence
+   the sample of every passage of the patch centre (one ``searchsorted`` over the counts);
 3. one fixed-length segment per passage, long enough for the B/D search and the window plus the
    low-pass's margin on both sides, gathered for each axis into a (passages, length) array —
    only about a third of the recording at 30 km/h is ever filtered;
 4. the 400 Hz zero-phase low-pass of each axis's segments as one batch of FFTs
    (``filters.lowpass_segments``; equal to the whole-signal ``sosfiltfilt`` inside the margin);
-5. B and D from each row's extremes with parabolic refinement, C their midpoint;
+5. the patch's two witnesses on each row (``patch.find_patch``): the radial dip's steepest edges,
+   B and D as the circumferential extremes near them; C the mean of the two centres, and a
+   revolution (or a whole run) whose witnesses disagree is doubtful;
 6. a line through the encoder counts around each passage (``encoder.fit_lines``) turns C into an
    angle and the window's angles (C ± 17.5° every 0.5°) into fractional samples; the three axes
    are read there by linear interpolation, all windows at once.
 
-The loops numpy cannot do without a dozen passes per row (line fits, row extremes, the windows'
+The loops numpy cannot do without a dozen passes per row (line fits, the witnesses, the windows'
 interpolation, the synchronous average) are compiled with numba (``features.kernels``).
 """
 
@@ -79,7 +81,7 @@ class Patches:
     irregular: np.ndarray  # uint8 bits of revolutions.*
     problem: np.ndarray  # uint8 bits of patch.*: 0 = found
     doubt: np.ndarray  # uint8 bits of patch.PATCH_DOUBTS: found, but not to be trusted
-    witness_gap_deg: np.ndarray  # C minus the radial dip's midpoint (degrees)
+    witness_gap_deg: np.ndarray  # the B–D midpoint minus the radial dip's midpoint (degrees)
     sample_bits: np.ndarray  # uint8 bits of lake.schemas.Q_* over the window and the filter's reach
     b_sample: np.ndarray  # float64, fractional DAQ samples
     c_sample: np.ndarray

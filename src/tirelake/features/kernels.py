@@ -182,7 +182,8 @@ def patch_witnesses(
     last_col: int,
     leak: float,
     radial_sign: float,
-    threshold: np.ndarray,
+    half_level: float,
+    rate: np.ndarray,
     polarity: int,
     samples_per_deg: np.ndarray,
     tolerance_deg: float,
@@ -195,18 +196,18 @@ def patch_witnesses(
     """Both witnesses of each row's contact patch, from the low-passed segments (rows × columns).
 
     Radial: the deepest sample of ``z = radial_sign · az`` within ``lo … hi − 1`` lies inside the
-    patch; walking out from it to where ``z`` climbs back above ``threshold[i]`` (half the
-    out-of-patch level ω²r) finds the dip. Each edge is then where the radial signal changes
-    fastest, between that crossing and the shoulder beyond it (the edge lobe's peak, where ``z``
-    stops rising outwards, looked for up to the trusted columns ``first_col … last_col``): the
-    middle of the curvature step, which is where the circumferential signal peaks (for a belt
-    that does not stretch, ax ≈ −h·d(az)/ds). A row whose deepest sample is not below the
-    threshold, whose dip reaches the search range's edge, or whose radial signal still steepens
-    at the trusted columns' end, has no radial dip.
+    patch; walking out from it to where ``z`` climbs back above half the out-of-patch level ω²r
+    (``half_level`` · ``rate[i]``², ``rate`` the row's counts per sample) finds the dip. Each edge
+    is then where the radial signal changes fastest, between that crossing and the shoulder
+    beyond it (the edge lobe's peak, where ``z`` stops rising outwards, looked for up to the
+    trusted columns ``first_col … last_col``): the middle of the curvature step, which is where
+    the circumferential signal peaks (for a belt that does not stretch, ax ≈ −h·d(az)/ds). A row
+    whose deepest sample is not below the threshold, whose dip reaches the search range's edge,
+    or whose radial signal still steepens at the trusted columns' end, has no radial dip.
 
     Circumferential: ``ax − leak · az`` (the radial signal's leak into x removed) has its entry
-    extreme B within ``tolerance[i]`` columns of the radial entry edge and its exit extreme D of
-    the opposite sign within as much of the exit edge (``polarity`` +1: the maximum at B); each
+    extreme B within ``tolerance_deg`` of the radial entry edge and its exit extreme D of the
+    opposite sign within as much of the exit edge (``polarity`` +1: the maximum at B); each
     is refined by a parabola. An extreme on the edge of its tolerance window is not a peak there.
 
     Checks of one row alone: B–D and the dip's width within ``span_deg`` (min, max), B above and
@@ -225,7 +226,7 @@ def patch_witnesses(
         bits = 0
         out[i, :] = np.nan
         disagree[i] = True
-        t = threshold[i]
+        t = half_level * rate[i] * rate[i]
         spd = samples_per_deg[i]
         if not spd > 0.0:
             problem[i] = _NO_RADIAL_DIP

@@ -298,13 +298,13 @@ def find_patch(
     """
     rows = filtered_ax.shape[0]
     lo, hi = centre_col - search_cols, centre_col + search_cols + 1
-    threshold = 0.5 * phase.radial_level_g * (np.abs(rate) / phase.rate) ** 2
     out = np.empty((rows, 9))
     problem = np.empty(rows, dtype=np.uint8)
     disagree = np.empty(rows, dtype=np.bool_)
+    half_level = 0.5 * phase.radial_level_g / phase.rate**2  # × a row's rate²: half its ω²r
     patch_witnesses(
         filtered_ax, filtered_az, lo, hi, trusted[0], trusted[1], phase.leak, float(phase.radial_sign),
-        threshold, phase.polarity, samples_per_deg, params.edge_tolerance_deg,
+        half_level, rate, phase.polarity, samples_per_deg, params.edge_tolerance_deg,
         (params.min_patch_deg, params.max_patch_deg), params.agree_deg, out, problem, disagree,
     )  # fmt: skip
     entry, exit_, b_col, d_col, vb, vd, height_b, height_d, gap_deg = out.T

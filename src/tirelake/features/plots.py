@@ -3,8 +3,9 @@
 Drawn from one row of the ``revolutions`` table (the 71 values per axis the estimators see, on the
 encoder angle), optionally over the run's raw 10 kHz samples and their low-passed trace around the
 window, so a reader sees what the resampling kept. A and E are the window's ends (C ∓ 17.5° for
-the paper), B and D the circumferential extremes, C their midpoint. Matplotlib's Agg backend: no
-display needed.
+the paper), B and D the circumferential extremes, C the mean of their midpoint and the radial
+dip's (the two witnesses, docs/features.md; the x-axis label gives their gap). Matplotlib's Agg
+backend: no display needed.
 """
 
 from __future__ import annotations
@@ -76,7 +77,11 @@ def plot_window(
         panel.set_ylabel(f"{label} [g]")
         panel.grid(alpha=0.3)
     panels[0].legend(loc="lower left", fontsize=7)
-    panels[-1].set_xlabel(f"encoder angle from the patch centre C [deg]  (C at {c:.2f}° after the index)")
+    gap = row.get("witness_gap_deg")
+    witnesses = f"; B–D midpoint − radial dip midpoint {float(gap):+.2f}°" if gap is not None else ""  # type: ignore[arg-type]
+    panels[-1].set_xlabel(
+        f"encoder angle from the patch centre C [deg]  (C at {c:.2f}° after the index{witnesses})"
+    )
     if title:
         fig.suptitle(title, y=1.03)
     out = Path(out)
