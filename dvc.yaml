@@ -10,6 +10,7 @@ stages:
       --figures reports/simulator
     deps:
       - src/tirelake/rig
+      - src/tirelake/features  # rig/plots marks the patch featurize finds
     params:
       - simulate.preset
       - simulate.seed

@@ -185,3 +185,10 @@ def test_params_from_params_yaml_name_the_bad_key() -> None:
         FeatureParams.from_mapping({"cutof_hz": 300})
     with pytest.raises(BadInputError, match="whole number of step_deg"):
         FeatureParams.from_mapping({"window_deg": 35, "step_deg": 0.3})
+    with pytest.raises(BadInputError, match="agree_deg must be positive and at most edge_tolerance_deg"):
+        FeatureParams.from_mapping({"agree_deg": 4, "edge_tolerance_deg": 3})
+    with pytest.raises(BadInputError, match="max_disagree_share"):
+        FeatureParams.from_mapping({"max_disagree_share": 1.5})
+    with pytest.raises(BadInputError, match="radial_level_tolerance"):
+        FeatureParams.from_mapping({"radial_level_tolerance": 0})
+    assert FeatureParams().fingerprint() != FeatureParams(agree_deg=0.5).fingerprint()  # re-featurizes

@@ -211,3 +211,26 @@ def test_a_doubtful_run_is_shown_by_featurize_and_runs_and_left_out_of_training(
     dataset = dataset_for(table, "Fz", "nn")
     assert not any(g.endswith(f"/{bad}") for g in dataset.groups)
     assert len(set(dataset.groups)) == 5  # the other runs are all there
+
+
+def test_the_campaign_figure_marks_the_patch_featurize_finds(campaigns, tmp_path: Path) -> None:
+    """``tirelake plot`` on a campaign without ground truth marks featurize's B, C, D (not a third
+    detector's), and they land where the truth has them; the figure is written."""
+    from tirelake.rig.plots import _patch_marks, _revolution_bounds, plot_campaign
+    from tirelake.rig.tdms_io import read_daq_tdms
+
+    campaign, truth = campaigns["excess+asymmetric"]
+    spec = read_campaign_yaml(campaign / "campaign.yaml")
+    recording = read_daq_tdms(next(campaign.glob("*/d2_co_*.tdms")), spec.daq_rate_hz)
+    k, lo, hi = _revolution_bounds(recording, None)
+    angle = (recording.encoder[lo:hi].astype(np.int64) - int(recording.encoder[lo])) * 360.0 / 2048
+    found, source = _patch_marks(recording, spec, k, lo, hi, angle, None)
+    true, true_source = _patch_marks(recording, spec, k, lo, hi, angle, truth)
+    assert source.startswith("patch from featurize's detection") and "ground truth" in true_source
+    assert abs(found["C"] - true["C"]) < 0.6 and abs(found["B"] - true["B"]) < 1.5
+    written = plot_campaign(campaign, tmp_path / "figures", runs=[recording.run_id])
+    assert [p.name for p in written] == [
+        f"{recording.run_id}_revolution.png",
+        f"{recording.run_id}_forces.png",
+    ]
+    assert written[0].stat().st_size > 20_000

@@ -6,7 +6,8 @@
 
 They read the campaign files themselves (not the lake), so they work on a folder straight from
 the rig or the simulator. Patch marks come from the simulator's ground truth when it is given;
-otherwise from a quick look at the filtered circumferential peaks, labelled as such.
+otherwise from featurize's own detection (``features.extract.locate_patches``: the two witnesses,
+docs/features.md), labelled as such, or say why no patch can be marked.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import pyarrow.parquet as pq
 
 from tirelake.errors import BadInputError
 from tirelake.features.filters import zero_phase_lowpass
-from tirelake.rig.campaign import read_campaign_yaml
+from tirelake.rig.campaign import CampaignSpec, read_campaign_yaml
 from tirelake.rig.flattrac_io import FlatTracRecording, read_flattrac_dat
 from tirelake.rig.tdms_io import DaqRecording, read_daq_tdms
 from tirelake.rig.test_plan import read_test_plan
@@ -46,13 +47,14 @@ def _revolution_bounds(recording: DaqRecording, revolution: int | None) -> tuple
 
 def plot_revolution(
     recording: DaqRecording,
-    counts_per_rev: int,
+    spec: CampaignSpec,
     out: Path,
     revolution: int | None = None,
     truth_dir: Path | None = None,
     cutoff_hz: float = 400.0,
 ) -> Path:
     """One revolution of ax, ay, az against the encoder angle, patch marked (paper Fig. 5/6)."""
+    counts_per_rev = spec.encoder_counts_per_rev
     k, lo, hi = _revolution_bounds(recording, revolution)
     margin = int(0.05 * recording.sample_rate_hz)  # filter on a little more than the revolution
     a, b = max(lo - margin, 0), min(hi + margin, recording.n_samples)
@@ -63,7 +65,7 @@ def plot_revolution(
         ]
         for name, _ in AXES
     }
-    marks, source = _patch_marks(recording, lo, hi, angle, filtered["ax"], truth_dir)
+    marks, source = _patch_marks(recording, spec, k, lo, hi, angle, truth_dir)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
     for ax_plot, (name, label) in zip(axes, AXES, strict=True):
         ax_plot.plot(angle, recording.channel(name)[lo:hi], color="0.75", lw=0.6, label="raw 10 kHz")
@@ -84,9 +86,7 @@ def plot_revolution(
         ax_plot.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("encoder angle after the index [deg]")
-    fig.suptitle(
-        f"{recording.campaign_id} / {recording.run_id}: revolution {k}  (patch from {source})", y=1.02
-    )
+    fig.suptitle(f"{recording.campaign_id} / {recording.run_id}: revolution {k}  ({source})", y=1.02)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -95,10 +95,11 @@ def plot_revolution(
 
 def _patch_marks(
     recording: DaqRecording,
+    spec: CampaignSpec,
+    k: int,
     lo: int,
     hi: int,
     angle: np.ndarray,
-    ax_filtered: np.ndarray,
     truth_dir: Path | None,
 ) -> tuple[dict[str, float], str]:
     if truth_dir is not None and (truth_dir / "revolutions.parquet").is_file():
@@ -113,11 +114,26 @@ def _patch_marks(
         if table.num_rows:
             row = table.slice(0, 1).to_pylist()[0]
             c = float(np.interp(row["sample_center"], np.arange(lo, hi), angle))
-            return {"B": c - row["entry_deg"], "C": c, "D": c + row["exit_deg"]}, "simulator ground truth"
-    # Quick look: the circumferential signal's two extremes bracket the patch (paper Sec. III).
-    i_max, i_min = int(np.argmax(ax_filtered)), int(np.argmin(ax_filtered))
-    b, d = sorted((float(angle[i_max]), float(angle[i_min])))
-    return {"B": b, "C": 0.5 * (b + d), "D": d}, "circumferential peaks (quick look)"
+            marks = {"B": c - row["entry_deg"], "C": c, "D": c + row["exit_deg"]}
+            return marks, "patch from the simulator's ground truth"
+    from tirelake.features.extract import FeatureError, locate_patches
+    from tirelake.features.inputs import RunSignals
+
+    signals = RunSignals(
+        recording.ax, recording.ay, recording.az, recording.encoder, recording.index, spec.daq_rate_hz,
+        spec.encoder_counts_per_rev, spec.sensor_range_g, liner_radius_m=spec.tire.liner_radius_m,
+    )  # fmt: skip
+    try:
+        patches = locate_patches(signals)
+    except FeatureError as exc:
+        return {}, f"no patch: {exc}"
+    here = np.flatnonzero((patches.revolution == k) & patches.found)
+    if patches.run_problem or here.size == 0:
+        return {}, f"no trusted patch: {patches.run_problem or 'not found in this revolution'}"
+    i, samples = int(here[0]), np.arange(lo, hi)
+    at = {"B": patches.b_sample[i], "C": patches.c_sample[i], "D": patches.d_sample[i]}
+    marks = {key: float(np.interp(sample, samples, angle)) for key, sample in at.items()}
+    return marks, "patch from featurize's detection" + (", doubtful" if patches.doubt[i] else "")
 
 
 def plot_run_forces(ft: FlatTracRecording, sign_convention: str, run_id: str, out: Path) -> Path:
@@ -176,7 +192,7 @@ def plot_campaign(
         written.append(
             plot_revolution(
                 recording,
-                spec.encoder_counts_per_rev,
+                spec,
                 out_dir / f"{run_id}_revolution.png",
                 revolution,
                 truth_dir,
