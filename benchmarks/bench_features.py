@@ -7,8 +7,9 @@ the patch, ``np.polyfit`` through the encoder counts, the two witnesses (the rad
 steepest edges, the x extremes near them, parabolic refinement) written as plain Python, and
 ``np.interp`` for each axis. It uses the same revolution grid, patch phase and
 segment geometry (those are per run, not per revolution), so both must give the same B, C, D and
-windows; the benchmark checks they do (to two ADC steps: the segment filter equals the
-whole-signal one to ~1e-4 g inside its margin) before it reports the ratio.
+windows; the benchmark checks they do (B and D to 1e-3 sample, C to 0.05 sample, the windows at the
+same positions to 1e-3 g: the segment filter equals the whole-signal one to ~1e-4 g inside its
+margin) before it reports the ratio.
 
 Targets (issue 4): at least 20 M raw time samples per second, and at least 20 × the loop, both
 judged on one thread (``fast_seconds``: the algorithm against the loop, core for core). Two
@@ -43,11 +44,14 @@ from tirelake.rig.campaign import read_campaign_yaml
 from tirelake.rig.simulator import simulate
 from tirelake.rig.tdms_io import read_daq_tdms
 
-# B and D agree to 1e-5 samples; C to a few 1e-3 samples: the radial edges are the steepest points
-# of broad slopes, which the two filters' 1e-4 g difference moves that much, and the windows' steep
-# flanks (up to ~10 g per sample) turn that into a few 0.01 g.
-WINDOW_TOLERANCE_G = 0.1  # under two 14-bit ADC steps over ±500 g
-SAMPLE_TOLERANCE = 1e-2  # B, C, D positions, in samples
+# The windows are compared at the same positions (the fast path's), so only the two filters
+# differ there. B and D agree to 1e-4 samples; C to a few 1e-2 samples (under 0.01°): the radial
+# edges are the steepest points of broad slopes, which the float32 segment filter's rounding of a
+# 100-500 g radial signal moves that much (on the radial flanks, up to 40 g per sample at 90 km/h,
+# that alone would move a window value by 0.5 g).
+WINDOW_TOLERANCE_G = 1e-3  # 1/60 of a 14-bit ADC step over ±500 g
+SAMPLE_TOLERANCE = 1e-3  # B and D positions, in samples
+CENTRE_TOLERANCE = 0.05  # C, in samples
 
 
 def cpu_timed(fn, repeat: int = 1):
@@ -148,7 +152,7 @@ def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray
     stride = max(1, (2 * plan.valid + 1) // 64)
     x_corrected = filtered[0] - phase.leak * filtered[2]
     z = phase.radial_sign * filtered[2]
-    out: dict[str, list] = {"c": [], "b": [], "d": [], "win": []}
+    out: dict[str, list] = {"c": [], "b": [], "d": [], "win": [], "filtered": filtered}
     for target in passage_counts(phase, float(encoder[0]), float(encoder[-1]), cpr):
         centre = int(np.searchsorted(encoder, math.ceil(target)))
         if centre - reach < 0 or centre + reach > n - 1:
@@ -176,7 +180,7 @@ def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray
         out["c"].append(c)
         out["b"].append(b)
         out["d"].append(d)
-    return {k: np.asarray(v) for k, v in out.items()}
+    return {k: np.asarray(v) if k != "filtered" else v for k, v in out.items()}
 
 
 _RUNS: list[RunSignals] = []  # the forked workers' copy of the runs (no pickling of the signals)
@@ -211,8 +215,12 @@ def time_processes(runs: list[RunSignals], repeat: int, processes: int = 2) -> f
 
 
 def compare(fast: list, slow: list) -> dict[str, float]:
-    """Largest differences between the two over every passage both found."""
-    worst = {"windows_g": 0.0, "b_c_d_samples": 0.0, "passages_fast": 0, "passages_loop": 0}
+    """Largest differences between the two over every passage both found.
+
+    B, C and D are compared as each found them; the windows at the same positions (the fast
+    path's A … E, equally spaced on its encoder line), read from the loop's whole-signal filter.
+    """
+    worst = {"windows_g": 0.0, "b_d_samples": 0.0, "c_samples": 0.0, "passages_fast": 0, "passages_loop": 0}
     for patches, ref in zip(fast, slow, strict=True):
         ok = patches.found & ~patches.at_edge  # at the recording's ends both filters see its edge
         worst["passages_fast"] += int(patches.size)
@@ -221,12 +229,27 @@ def compare(fast: list, slow: list) -> dict[str, float]:
             raise AssertionError(f"fast found {patches.size} passages, the loop {ref['c'].size}")
         if np.isnan(ref["c"][ok]).any():
             raise AssertionError("the loop found no patch where the fast path found one")
-        for name, mine in (("b", patches.b_sample), ("c", patches.c_sample), ("d", patches.d_sample)):
+        pairs = (("b_d_samples", "b", patches.b_sample), ("b_d_samples", "d", patches.d_sample))
+        for key, name, mine in (*pairs, ("c_samples", "c", patches.c_sample)):
             diff = np.abs(mine[ok] - ref[name][ok])
-            worst["b_c_d_samples"] = max(worst["b_c_d_samples"], float(diff.max(initial=0.0)))
-        windows = np.transpose(patches.windows, (1, 0, 2))[ok]
-        worst["windows_g"] = max(worst["windows_g"], float(np.abs(windows - ref["win"][ok]).max(initial=0.0)))
+            worst[key] = max(worst[key], float(diff.max(initial=0.0)))
+        rows = np.flatnonzero(ok)
+        steps = np.linspace(0.0, 1.0, patches.windows.shape[2])
+        at = patches.a_sample[rows, None] + (patches.e_sample - patches.a_sample)[rows, None] * steps
+        grid = np.arange(ref["filtered"][0].size)
+        for axis in range(3):
+            loop_windows = np.interp(at.ravel(), grid, ref["filtered"][axis]).reshape(at.shape)
+            diff = np.abs(patches.windows[axis, rows] - loop_windows)
+            worst["windows_g"] = max(worst["windows_g"], float(diff.max(initial=0.0)))
     return worst
+
+
+def within_tolerance(worst: dict[str, float]) -> bool:
+    return (
+        worst["windows_g"] <= WINDOW_TOLERANCE_G
+        and worst["b_d_samples"] <= SAMPLE_TOLERANCE
+        and worst["c_samples"] <= CENTRE_TOLERANCE
+    )
 
 
 def main() -> None:
@@ -263,7 +286,7 @@ def main() -> None:
     cpu_fast, _ = cpu_timed(fast_all, args.repeat)
     cpu_loop, _ = cpu_timed(lambda: [loop_run(r, params) for r in runs], 1)
     worst = compare(fast, slow)
-    if worst["windows_g"] > WINDOW_TOLERANCE_G or worst["b_c_d_samples"] > SAMPLE_TOLERANCE:
+    if not within_tolerance(worst):
         raise SystemExit(f"fast and loop outputs differ: {worst}")
     figures = {
         "preset": args.preset if args.campaign is None else str(args.campaign),
@@ -287,7 +310,8 @@ def main() -> None:
         "loop_cpu_seconds": cpu_loop,
         "speedup_vs_loop_cpu_time": cpu_loop / cpu_fast,
         "max_window_difference_g": worst["windows_g"],
-        "max_bcd_difference_samples": worst["b_c_d_samples"],
+        "max_bd_difference_samples": worst["b_d_samples"],
+        "max_c_difference_samples": worst["c_samples"],
         "targets": {"samples_per_s": 20e6, "speedup_vs_loop": 20.0},
         "meets_targets": bool(samples / t_fast >= 20e6 and t_loop / t_fast >= 20.0),
     }

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from benchmarks.bench_features import (
+    CENTRE_TOLERANCE,
     SAMPLE_TOLERANCE,
     WINDOW_TOLERANCE_G,
     compare,
@@ -210,4 +211,4 @@ def test_the_benchmarks_loop_finds_the_same_patches_and_windows(smoke_dir) -> No
     worst = compare([locate_patches(r, params) for r in runs], [loop_run(r, params) for r in runs])
     assert worst["passages_fast"] == worst["passages_loop"] > 20
     assert worst["windows_g"] < WINDOW_TOLERANCE_G
-    assert worst["b_c_d_samples"] < SAMPLE_TOLERANCE
+    assert worst["b_d_samples"] < SAMPLE_TOLERANCE and worst["c_samples"] < CENTRE_TOLERANCE

@@ -146,7 +146,8 @@ def patch_phase(
     # over an eighth of a turn (not the caller's rate, which may be a slowest turn; a stretch of
     # the recording may hold a frozen or jumping encoder)
     reach = max(1, int(turn / 16))
-    lo, hi = np.maximum(picks - reach, 0), np.minimum(picks + reach, n - 1)
+    around = picks[::8]  # ~100 speeds per turn: plenty for a median
+    lo, hi = np.maximum(around - reach, 0), np.minimum(around + reach, n - 1)
     local = (encoder[hi].astype(np.float64) - encoder[lo]) / np.maximum(hi - lo, 1)
     level_rate = upper_median(np.abs(local))
     flags = np.zeros(0, np.uint8) if quality is None else np.asarray(quality, dtype=np.uint8)
