@@ -112,7 +112,7 @@ def test_patch_witnesses_is_the_plain_loop() -> None:
         lo, hi = length // 2 - 60, length // 2 + 61
         tolerance = float(rng.uniform(5, 15))
         phase = SimpleNamespace(polarity=polarity)
-        out, problem, disagree = np.empty((1, 9)), np.zeros(1, np.uint8), np.zeros(1, bool)
+        out, problem, disagree = np.empty((1, 10)), np.zeros(1, np.uint8), np.zeros(1, bool)
         patch_witnesses(
             x[None], z[None], lo, hi, 4, length - 5, leak, 1.0, 0.5 * level, np.array([1.0]), polarity,
             np.array([10.0]), tolerance / 10.0, (0.0, 1e9), 1e9, out, problem, disagree,
@@ -126,7 +126,7 @@ def test_patch_witnesses_is_the_plain_loop() -> None:
             continue  # an extreme on its window's edge: the loop does not judge that
         b, d, c = ref
         assert out[0, 2] == pytest.approx(b, abs=1e-6) and out[0, 3] == pytest.approx(d, abs=1e-6), trial
-        assert 0.25 * (out[0, :4].sum()) == pytest.approx(c, abs=1e-6), trial
+        assert out[0, 9] == pytest.approx(c, abs=1e-6), trial  # C, the mean of the two centres
         compared += 1
     assert compared > 250
 

@@ -217,8 +217,9 @@ def patch_witnesses(
 
     ``out[i]``: radial entry and exit columns, B and D columns, the corrected ax at B and at D,
     B's height above and D's depth below the signal midway, the B–D midpoint minus the dip's
-    midpoint in degrees. ``problem[i]``: the bits above (0: both witnesses found);
-    ``disagree[i]``: the centres lie more than ``agree_deg`` apart.
+    midpoint in degrees, and C, the mean of the two midpoints (a column). ``problem[i]``: the
+    bits above (0: both witnesses found); ``disagree[i]``: the centres lie more than
+    ``agree_deg`` apart.
     """
     rows = ax.shape[0]
     last = ax.shape[1] - 3  # a parabola through central differences needs two neighbours
@@ -296,6 +297,7 @@ def patch_witnesses(
         out[i, 7] = polarity * (mid - values[1])
         gap = (0.5 * (b + d) - 0.5 * (entry + exit_)) / spd
         out[i, 8] = gap
+        out[i, 9] = 0.25 * (b + d + entry + exit_)
         if b >= d:
             bits |= _WRONG_ORDER
         low, high = span_deg

@@ -254,27 +254,57 @@ def passage_counts(
     return phase.centre_counts + cpr * np.arange(m0, m1 + 1, dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class Extremes:
-    """Both witnesses of each passage, as fractional columns of its segment (NaN: not found)."""
+# The columns of ``Extremes.table`` (``kernels.patch_witnesses``' ``out``).
+ENTRY, EXIT, B_COL, D_COL, B_VALUE, D_VALUE, HEIGHT_B, HEIGHT_D, GAP_DEG, C_COL = range(10)
 
-    b_col: np.ndarray  # circumferential entry B and exit D
-    d_col: np.ndarray
-    b_value: np.ndarray  # the low-passed circumferential acceleration at B and D, leak removed (g)
-    d_value: np.ndarray
-    entry_col: np.ndarray  # the radial dip's edges (its steepest fall and rise)
-    exit_col: np.ndarray
-    height_b: np.ndarray  # the extremes' heights above (B) and below (D) the signal midway (g)
-    height_d: np.ndarray
-    gap_deg: np.ndarray  # the B–D midpoint minus the radial dip's midpoint (degrees)
+
+@dataclass(slots=True)
+class Extremes:
+    """Both witnesses of each passage, as fractional columns of its segment (NaN: not found).
+
+    ``table`` holds one row per passage (the columns above): a stream reads its one row as Python
+    floats in one call (``table[0].tolist()``), the batch pipeline takes columns.
+    """
+
+    table: np.ndarray  # (rows, 10) float64
     problem: np.ndarray  # uint8 bits of the module's problem constants; 0 = found
     disagree: np.ndarray  # bool: the two witnesses' centres lie more than agree_deg apart
+
+    @property
+    def b_col(self) -> np.ndarray:  # circumferential entry B and exit D
+        return self.table[:, B_COL]
+
+    @property
+    def d_col(self) -> np.ndarray:
+        return self.table[:, D_COL]
+
+    @property
+    def b_value(
+        self,
+    ) -> np.ndarray:  # the low-passed circumferential acceleration at B and D, leak removed (g)
+        return self.table[:, B_VALUE]
+
+    @property
+    def d_value(self) -> np.ndarray:
+        return self.table[:, D_VALUE]
+
+    @property
+    def height_b(self) -> np.ndarray:  # the extremes' heights above (B) and below (D) the signal midway (g)
+        return self.table[:, HEIGHT_B]
+
+    @property
+    def height_d(self) -> np.ndarray:
+        return self.table[:, HEIGHT_D]
+
+    @property
+    def gap_deg(self) -> np.ndarray:  # the B–D midpoint minus the radial dip's midpoint (degrees)
+        return self.table[:, GAP_DEG]
 
     @property
     def c_col(self) -> np.ndarray:
         """C: the mean of the two witnesses' centres (each has its own small bias with the liner's
         shape; they are trusted, and averaged, only where they agree)."""
-        return 0.25 * (self.b_col + self.d_col + self.entry_col + self.exit_col)
+        return self.table[:, C_COL]
 
 
 def find_patch(
@@ -299,7 +329,7 @@ def find_patch(
     """
     rows = filtered_ax.shape[0]
     lo, hi = centre_col - search_cols, centre_col + search_cols + 1
-    out = np.empty((rows, 9))
+    out = np.empty((rows, 10))
     problem = np.empty(rows, dtype=np.uint8)
     disagree = np.empty(rows, dtype=np.bool_)
     half_level = 0.5 * phase.radial_level_g / phase.rate**2  # × a row's rate²: half its ω²r
@@ -308,8 +338,7 @@ def find_patch(
         half_level, rate, phase.polarity, samples_per_deg, params.edge_tolerance_deg,
         (params.min_patch_deg, params.max_patch_deg), params.agree_deg, out, problem, disagree,
     )  # fmt: skip
-    entry, exit_, b_col, d_col, vb, vd, height_b, height_d, gap_deg = out.T
-    return Extremes(b_col, d_col, vb, vd, entry, exit_, height_b, height_d, gap_deg, problem, disagree)
+    return Extremes(out, problem, disagree)
 
 
 def weak_rows(

@@ -270,24 +270,33 @@ class RollingWitnesses:
     The batch pipeline doubts a whole run whose patch was found in fewer than half of its
     revolutions, or whose witnesses disagree on more than ``max_disagree_share`` of the found
     ones (``features.extract``); the stream judges the same shares over its last passages, the
-    current one included, once at least ``MIN_JUDGED`` of them were found.
+    current one included, once at least ``MIN_JUDGED`` of them were found. Counts are kept as the
+    verdicts come and go: a judgement costs a few comparisons, not a pass over the window.
     """
 
     MIN_JUDGED = 5
 
     def __init__(self, size: int):
-        self.verdicts: deque[tuple[bool, bool]] = deque(maxlen=size)
+        self.size = size
+        self.verdicts: deque[tuple[bool, bool]] = deque()
+        self.found = 0
+        self.disagreeing = 0  # found and disagreeing
 
     def doubtful(self, found: bool, disagree: bool, max_share: float) -> bool:
-        verdicts = [*self.verdicts, (found, disagree)]
-        n_found = sum(f for f, _ in verdicts)
+        n_found = self.found + found
         if n_found < self.MIN_JUDGED:
             return False
-        n_disagree = sum(f and d for f, d in verdicts)
-        return n_found < 0.5 * len(verdicts) or n_disagree > max_share * n_found
+        n_disagree = self.disagreeing + (found and disagree)
+        return n_found < 0.5 * (len(self.verdicts) + 1) or n_disagree > max_share * n_found
 
     def add(self, found: bool, disagree: bool) -> None:
         self.verdicts.append((found, disagree))
+        self.found += found
+        self.disagreeing += found and disagree
+        if len(self.verdicts) > self.size:
+            old_found, old_disagree = self.verdicts.popleft()
+            self.found -= old_found
+            self.disagreeing -= old_found and old_disagree
 
 
 @dataclass
@@ -472,16 +481,14 @@ def measure_passage(
         np.array([samples_per_deg]), np.array([rate]), p,
     )  # fmt: skip
     problem = int(ext.problem[0])
-    height_b, height_d = float(ext.height_b[0]), float(ext.height_d[0])
+    _, _, b_col, d_col, vb, vd, height_b, height_d, gap_deg, c_col = ext.table[0].tolist()
     typical_b = typicals.height_b.median(height_b)
     typical_d = typicals.height_d.median(height_d)
     if (typical_b is not None and height_b <= p.min_peak_fraction * max(typical_b, 0.0)) or (
         typical_d is not None and height_d <= p.min_peak_fraction * max(typical_d, 0.0)
     ):
         problem |= WEAK
-    b_sample, d_sample = start + first + float(ext.b_col[0]), start + first + float(ext.d_col[0])
-    vb, vd = float(ext.b_value[0]), float(ext.d_value[0])
-    c_sample = start + first + float(ext.c_col[0])
+    b_sample, d_sample, c_sample = start + first + b_col, start + first + d_col, start + first + c_col
     offset_deg = (c_sample - centre) / samples_per_deg
     clean_offset = offset_deg if problem == 0 else math.nan  # what the typical offset is made of
     typical_offset = typicals.offset_deg.median(clean_offset)
@@ -531,7 +538,7 @@ def measure_passage(
         irregular=irregular,
         problem=problem,
         doubt=doubt,
-        witness_gap_deg=float(ext.gap_deg[0]) * nan,
+        witness_gap_deg=gap_deg * nan,
         sample_bits=sample_bits,
         b_sample=b_sample * nan,
         c_sample=c_sample * nan,
