@@ -105,3 +105,24 @@ def test_the_causal_filter_is_chunk_free_too(stream_config, streamer, clean):
     whole, _ = streamer(config, clean, [10**9], stop=STOP)
     pieces, _ = streamer(config, clean, [1, 37, 5, 991, 2], stop=STOP)
     assert len(whole) >= 12 and _same(pieces, whole)
+
+
+def test_the_rolling_witnesses_judge_the_last_passages_like_the_batch_shares():
+    """The stream's run-level doubt: more than max_share of the found passages disagreeing, or
+    fewer than half found, over its last ``size`` passages (the current one included)."""
+    from tirelake.online.passage import RollingWitnesses
+
+    w = RollingWitnesses(size=10)
+    for _ in range(4):
+        w.add(True, False)
+    assert not w.doubtful(True, True, 0.2)  # 5 found, 1 disagrees: 20 % is not more than 20 %
+    w.add(True, True)
+    assert w.doubtful(True, True, 0.2)  # 6 found, 2 disagree: 33 %
+    for _ in range(10):  # the disagreements leave the window
+        w.add(True, False)
+    assert not w.doubtful(True, False, 0.2) and w.found == 10 and w.disagreeing == 0
+    for _ in range(6):
+        w.add(False, False)
+    assert w.doubtful(True, False, 0.2)  # 5 of 11 found: fewer than half
+    fresh = RollingWitnesses(size=10)
+    assert not fresh.doubtful(True, True, 0.0)  # too few passages seen to judge a run
