@@ -197,8 +197,8 @@ def _runs_with_features(con: duckdb.DuckDBPyConnection) -> None:
     trusted (null when it can, or before the run was featurized). The ingest's ``runs`` table is
     not changed: featurize's verdict lives in its own table and is joined here.
     """
-    if "revolutions" not in views(con):
-        return
+    if "revolutions" not in views(con) or not con.execute("SELECT 1 FROM revolutions LIMIT 1").fetchall():
+        return  # not featurized yet: ``runs`` is the ingest's table as it is
     columns = {row[0] for row in con.execute("DESCRIBE revolutions").fetchall()}
     if not {"campaign", "day", "run", "usable"} <= columns:
         return
