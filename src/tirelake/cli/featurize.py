@@ -31,11 +31,13 @@ if TYPE_CHECKING:
     from tirelake.flows.featurize import FeaturizeSummary, RunResult
 
 FEATURIZE_HELP = (
-    "Contact-patch features: revolutions from the encoder, B/C/D from the 400 Hz low-passed "
-    "circumferential peaks, one value per 0.5° over the 35° window on C for ax, ay, az, Fx/Fy/Fz labels "
-    "from the Flat-Trac, quality flags. Reads the lake's signals, forces, runs and campaigns tables; writes "
-    "its revolutions table (one partition per run, atomically). LAKE defaults to params.yaml featurize.lake "
-    "(else ingest.lake); knobs come from params.yaml's featurize section. Unchanged runs are skipped."
+    "Contact-patch features: revolutions from the encoder, the patch from two witnesses that must agree "
+    "(the 400 Hz low-passed radial dip, and the circumferential peaks B and D at its edges), one value per "
+    "0.5° over the 35° window on C for ax, ay, az, Fx/Fy/Fz labels from the Flat-Trac, quality flags; a run "
+    "whose patch cannot be trusted is printed with the reason and left unusable. Reads the lake's "
+    "signals, forces, runs and campaigns tables; writes its revolutions table (one partition per run, "
+    "atomically). LAKE defaults to params.yaml featurize.lake (else ingest.lake); knobs come from "
+    "params.yaml's featurize section. Unchanged runs are skipped."
 )
 PLOT_HELP = (
     "Draw the paper's Figure 6 for one revolution of RUN: the processed ax, ay, az windows with "
