@@ -342,10 +342,14 @@ def find_patch(
 
 
 def weak_rows(
-    height_b: np.ndarray, height_d: np.ndarray, typical_b: float, typical_d: float, params: FeatureParams
-) -> np.ndarray:
-    """Rows whose extremes are below ``min_peak_fraction`` of the typical ones (the run's, or the
-    stream's rolling median)."""
+    height_b: np.ndarray | float,
+    height_d: np.ndarray | float,
+    typical_b: float,
+    typical_d: float,
+    params: FeatureParams,
+) -> np.ndarray | bool:
+    """Rows whose extremes are below ``min_peak_fraction`` of the typical ones: the run's median
+    (batch, arrays) or the stream's rolling median (one passage, floats)."""
     fraction = params.min_peak_fraction
     return (height_b <= fraction * max(typical_b, 0.0)) | (height_d <= fraction * max(typical_d, 0.0))
 

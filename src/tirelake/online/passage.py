@@ -39,7 +39,15 @@ from scipy.signal import sosfilt, sosfilt_zi
 
 from tirelake.features.filters import kernel_reach, lowpass_segments, lowpass_sos, segment_length
 from tirelake.features.params import FeatureParams
-from tirelake.features.patch import DISAGREE, OFF_CENTRE, RUN_DOUBTFUL, WEAK, PatchPhase, find_patch
+from tirelake.features.patch import (
+    DISAGREE,
+    OFF_CENTRE,
+    RUN_DOUBTFUL,
+    WEAK,
+    PatchPhase,
+    find_patch,
+    weak_rows,
+)
 from tirelake.features.quality import SPIKE_JUMP, SPIKE_LEVEL, sample_quality
 from tirelake.features.revolutions import ENCODER_GLITCH
 from tirelake.online.buffer import AXES_BLOCK, FILTERED_BLOCK, SampleBuffer
@@ -484,9 +492,8 @@ def measure_passage(
     _, _, b_col, d_col, vb, vd, height_b, height_d, gap_deg, c_col = ext.table[0].tolist()
     typical_b = typicals.height_b.median(height_b)
     typical_d = typicals.height_d.median(height_d)
-    if (typical_b is not None and height_b <= p.min_peak_fraction * max(typical_b, 0.0)) or (
-        typical_d is not None and height_d <= p.min_peak_fraction * max(typical_d, 0.0)
-    ):
+    # no yardstick yet (None): only a height ≤ 0 is weak, which the kernel has already flagged
+    if weak_rows(height_b, height_d, typical_b or 0.0, typical_d or 0.0, p):
         problem |= WEAK
     b_sample, d_sample, c_sample = start + first + b_col, start + first + d_col, start + first + c_col
     offset_deg = (c_sample - centre) / samples_per_deg
