@@ -81,6 +81,7 @@ stages:
       - src/tirelake/tracking.py
     params:
       - train.${item.method}
+      - train.registered
       - train.axes
       - train.protocols
       - train.n_splits

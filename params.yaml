@@ -56,6 +56,12 @@ train:
   champion_protocol: grouped   # the alias `champion` goes to the best method on runs it never saw
   n_splits: 10
   random_state: 0
+  registered:              # the models estimate-forces, export-onnx and models:/tire-*@champion use
+    maneuvers: all         # every labelled revolution (free rolling: Fy, Fx ~ 0 are labels too); or a list
+    confidence: 0.9        # the prediction interval: conformal, calibrated on runs held out
+    interval_adaptive: false  # true: the width grows with |F| (docs/models.md: why not by default)
+    domain_components: 0.999  # the out-of-domain check's PCA: components up to this share of variance
+    domain_quantile: 0.99  # its threshold: this share of held-out in-domain revolutions below it
   axes:                    # the paper: ax and az for Fx and Fz, all three axes for Fy
     Fx: [ax, az]
     Fy: [ax, ay, az]

@@ -13,6 +13,11 @@
   samples before: its call is timed apart (``early_step_cpu_us``), as is an ordinary call
   (``idle_feed_call_us``). Measured with and without the models, so the
   models' share shows.
+* **Trust** (issue 16): the same NNs given a domain check and a 90 % interval (fitted on the lake:
+  ``InputDomain`` by run, the interval on in-sample residuals — what they weigh is what the
+  registered ones weigh), the completing call timed with ``predictor(trust=True)`` and with
+  ``predictor(trust=False)`` on the same runs, interleaved run by run in both orders (with, without,
+  without, with): ``trust_latency`` gives both medians, their difference and ratio.
 * **Throughput:** whole runs fed in chunks of 1, 10, 100 (a 10 ms DAQ block) and 1000 samples and
   all at once; samples and revolutions per second of one core; the real-time factor is the data's
   duration over the time it took (one tire at 90 km/h).
@@ -71,10 +76,16 @@ def _setup(root: Path):
     featurize_campaign(lake, sim.campaign.campaign_id, FeatureParams.from_mapping(DEFAULTS["featurize"]))
     register_revolutions(71)
     table = scan_table(lake, "revolutions").collect()
+    from tirelake.models.conformal import ConformalInterval
+    from tirelake.models.domain import InputDomain
+
     models = []
     for force in ("Fx", "Fy", "Fz"):
         ds = dataset_for(table, force, "nn")
-        models.append(ForceModel(force, make_estimator("nn", {}, dataset=ds).fit(ds.X, ds.y), ds.axes))
+        est = make_estimator("nn", {}, dataset=ds).fit(ds.X, ds.y)
+        est.domain_ = InputDomain().fit(ds.X, ds.groups)
+        est.interval_ = ConformalInterval(0.9).fit(ds.y, est.predict(ds.X))
+        models.append(ForceModel(force, est, ds.axes))
     return sim, lake, table, ForceModels(models, 71)
 
 
@@ -166,22 +177,24 @@ def _onnx_latency(models, tmp: Path) -> dict[str, float]:
         session = ort.InferenceSession(str(result.path), options, providers=["CPUExecutionProvider"])
         x = (model.estimator.scaler_.x_min[None, :]).astype(np.float32)
         sessions.append((session, x))
-    times = []
-    for _ in range(2000):
-        t0 = time.perf_counter_ns()
-        for session, x in sessions:
-            session.run([OUTPUT], {INPUT: x})
-        times.append((time.perf_counter_ns() - t0) / 1e3)
-    runner = models.predictor()
+
+    def timed(call) -> float:
+        times = []
+        for k in range(2000):
+            t0 = time.perf_counter_ns()
+            call(k)
+            times.append((time.perf_counter_ns() - t0) / 1e3)
+        return _summary(times)["median"]
+
     windows = np.zeros((3, models.n_points), dtype=np.float32)
-    numpy_times = []
-    for k in range(2000):
-        t0 = time.perf_counter_ns()
-        runner(k, windows, True)
-        numpy_times.append((time.perf_counter_ns() - t0) / 1e3)
+    plain, trusted = models.predictor(trust=False), models.predictor(trust=True)
     return {
-        "onnxruntime_three_nns_us": _summary(times)["median"],
-        "numpy_three_nns_us": _summary(numpy_times)["median"],
+        "onnxruntime_three_nns_us": timed(lambda k: [s.run([OUTPUT], {INPUT: x}) for s, x in sessions]),
+        "onnxruntime_three_nns_all_outputs_us": timed(
+            lambda k: [s.run(None, {INPUT: x}) for s, x in sessions]
+        ),
+        "numpy_three_nns_us": timed(lambda k: plain(k, windows, True)),
+        "numpy_three_nns_with_trust_us": timed(lambda k: trusted(k, windows, True)),
     }
 
 
@@ -255,16 +268,20 @@ def main(argv: list[str] | None = None) -> None:
         records = {run: _raw(sim, run) for run in runs}
         for rec in records.values():  # warm every cache (FFT plans, the filter design) once
             _throughput(rec, config, models.predictor, 0)
-        emit, cpu_us, idle, ahead, bare, early = [], [], [], [], [], []
+        emit, cpu_us, idle, ahead, bare, early, plain = [], [], [], [], [], [], []
         gc.collect()
         for rec in records.values():
-            timed = _latencies(rec, config, models.predictor())
+            timed = _latencies(rec, config, models.predictor(trust=True))
             emit += timed["wall"]
             cpu_us += timed["cpu"]
             idle += timed["idle"]
             ahead += timed["ahead"]
             early += timed["early"]
             bare += _latencies(rec, config, None)["wall"]
+            plain += _latencies(rec, config, models.predictor(trust=False))["cpu"]
+            # a second round in the other order: a load that drifts over the run hits both alike
+            plain += _latencies(rec, config, models.predictor(trust=False))["cpu"]
+            cpu_us += _latencies(rec, config, models.predictor(trust=True))["cpu"]
         throughput = {}
         for chunk in CHUNKS:
             per_run = [_throughput(rec, config, models.predictor, chunk) for rec in records.values()]
@@ -296,6 +313,8 @@ def main(argv: list[str] | None = None) -> None:
         "latency_us": latency,
         "latency_cpu_us": latency_cpu,
         "latency_without_models_us": _summary(bare),
+        "latency_cpu_without_trust_us": _summary(plain),
+        "trust_latency": _trust_latency(latency_cpu, _summary(plain)),
         "idle_feed_call_us": _summary(idle),
         "early_step_cpu_us": _summary(early),
         "lookahead_ms": _summary(ahead),
@@ -310,6 +329,20 @@ def main(argv: list[str] | None = None) -> None:
         "filters": filters,
     }
     write_report("online", figures)
+
+
+def _trust_latency(with_trust: dict[str, float], without: dict[str, float]) -> dict[str, Any]:
+    """What the interval and the domain check add to the completing call (CPU time, same run)."""
+    added = with_trust["median"] - without["median"]
+    return {
+        "median_with_us": with_trust["median"],
+        "median_without_us": without["median"],
+        "median_added_us": added,
+        "ratio": with_trust["median"] / without["median"],
+        "p90_added_us": with_trust["p90"] - without["p90"],
+        "budget_added_us": 50.0,
+        "within_budget": added <= 50.0,
+    }
 
 
 def _stream_once(rec, config, models):

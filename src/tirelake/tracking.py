@@ -162,7 +162,11 @@ def log_metric_history(run_id: str, histories: Mapping[str, Any]) -> None:
 def set_champion(force: str, session: str, protocol: str) -> tuple[str, str, float] | None:
     """Point ``tire-<force>@champion`` at the session's version with the best ``protocol`` NRMS.
 
-    Returns (version, method, nrms) or None when the session has no version of that model yet.
+    The NRMS is the registered role's (``registered.<protocol>_nrms``: the whole-range model, pooled
+    over the revolutions held out) where the version has it, else the ``<protocol>_nrms_mean`` tag
+    (a protocol only the paper's role runs, such as ``paper`` or ``kfold``, or a version registered
+    before the two roles). Returns (version, method, nrms) or None when the session has no version
+    of that model yet.
     """
     from mlflow.tracking import MlflowClient
 
@@ -174,7 +178,7 @@ def set_champion(force: str, session: str, protocol: str) -> tuple[str, str, flo
         if tags.get(TAG_SESSION) != session:
             continue
         try:
-            score = float(tags.get(f"{protocol}_nrms_mean", "nan"))
+            score = float(tags.get(f"registered.{protocol}_nrms", tags.get(f"{protocol}_nrms_mean", "nan")))
         except ValueError:
             continue
         if math.isfinite(score) and (best is None or score < best[0]):

@@ -15,7 +15,7 @@ import pytest
 from tirelake.config import load_params
 from tirelake.errors import BadInputError
 from tirelake.flows.training import revolutions_for, train_all, train_force_method
-from tirelake.models import dataset_for, nrms
+from tirelake.models import dataset_for
 
 # Cheaper hyperparameters than params.yaml's: the test is of the shell, not of the models' accuracy.
 QUICK = {
@@ -71,48 +71,71 @@ def test_every_force_and_method_is_tracked_registered_and_reproducible(
             "grouped.nrms_mean",
             "lodo.nrms_mean",
             "paper.test_rmse_n",
+            "registered.grouped.nrms_pooled",
+            "registered.grouped.interval_coverage",
+            "registered.lodo.interval_coverage",
+            "registered.grouped.out_of_domain_share",
+            "registered.interval_half_width_n",
+            "registered.domain_threshold",
         ):
             assert key in metrics, (run.info.run_name, key)
         assert run.data.tags["git_commit"] and run.data.tags["data_hash"]
         artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
-        assert {"plots", "scaler.json", "predictions"} <= artifacts
+        assert {"plots", "scaler.json", "trust.json", "predictions"} <= artifacts
         plots = {a.path for a in client.list_artifacts(run.info.run_id, "plots")}
-        assert plots == {"plots/measured_vs_estimated.png", "plots/residuals.png"}
+        assert plots == {
+            "plots/measured_vs_estimated.png", "plots/residuals.png", "plots/registered_runs_held_out.png"
+        }  # fmt: skip
+        assert run.data.params["registered.maneuvers"] == "all"
     nn_run = next(r for r in children if r.info.run_name == "Fz-nn")
     history = client.get_metric_history(nn_run.info.run_id, "history/val_mse_scaled")
     assert len(history) > 10 and [m.step for m in history[:3]] == [0, 1, 2]
 
+    import skops.io as sio
+
+    from tirelake.models import SKOPS_TRUSTED_TYPES
+
     table, _, _ = revolutions_for(smoke_lake, campaign, 71)
+    by_name = {(r.force, r.method): r for r in results}
     for force, name in (("Fx", "tire-fx"), ("Fy", "tire-fy"), ("Fz", "tire-fz")):
         champion = client.get_model_version_by_alias(name, "champion")
         versions = [v for v in client.search_model_versions(f"name = '{name}'")]
-        grouped = {v.version: float(v.tags["grouped_nrms_mean"]) for v in versions}
-        assert float(champion.tags["grouped_nrms_mean"]) == min(grouped.values())
-        # Reload the registered champion and reproduce its logged test NRMS from the lake.
+        # the champion is the best *registered* (whole-range) model on runs held out
+        held_out = {v.version: float(v.tags["registered.grouped_nrms"]) for v in versions}
+        assert float(champion.tags["registered.grouped_nrms"]) == min(held_out.values())
+        result = by_name[(force, champion.tags["method"])]
+        assert held_out[champion.version] == pytest.approx(
+            result.summary["registered"]["protocols"]["grouped"]["nrms_pooled"], abs=1e-6
+        )
+        # The registered model learnt from every labelled revolution, free rolling included.
+        whole = dataset_for(table, force, champion.tags["method"], maneuvers=None)
         run = client.get_run(champion.run_id)
-        keys_dir = Path(
-            mlflow.artifacts.download_artifacts(
-                run_id=champion.run_id, artifact_path="predictions", dst_path=str(tmp_path / f"dl-{force}")
-            )
+        assert int(run.data.params["registered.data_size"]) == len(whole)
+        assert result.summary["registered"]["by_maneuver"]["free_rolling"] > 0
+        # Reloaded from the registry, it is the stage's model.skops, with its domain and interval.
+        pyfunc = mlflow.pyfunc.load_model(f"models:/{name}@champion")
+        loaded = mlflow.sklearn.load_model(f"models:/{name}@champion")
+        saved = sio.load(result.out_dir / "model.skops", trusted=SKOPS_TRUSTED_TYPES)
+        X = whole.X[:200]
+        assert np.allclose(np.asarray(pyfunc.predict(X)).ravel(), saved.predict(X))
+        trust = loaded.predict_with_trust(X)
+        assert np.array_equal(trust["out_of_domain"], saved.predict_with_trust(X)["out_of_domain"])
+        assert np.allclose(trust["hi_n"] - trust["lo_n"], 2 * saved.interval_.half_width(trust["estimate_n"]))
+        assert run.data.metrics["registered.domain_threshold"] == pytest.approx(loaded.domain_.threshold_)
+        assert run.data.metrics["registered.interval_half_width_n"] == pytest.approx(
+            loaded.interval_.half_width_n
         )
-        keys = pl.read_parquet(keys_dir / "paper_test_keys.parquet")
-        dataset = dataset_for(table, force, champion.tags["method"])
-        index = (
-            dataset.keys.with_row_index("i")
-            .join(
-                keys.select("campaign", "day", "run", "revolution"),
-                on=["campaign", "day", "run", "revolution"],
-            )["i"]
-            .to_numpy()
-        )
-        model = mlflow.pyfunc.load_model(f"models:/{name}@champion")
-        estimated = np.asarray(model.predict(dataset.X[index])).ravel()
-        assert nrms(dataset.y[index], estimated) == pytest.approx(run.data.metrics["test_nrms"], rel=1e-6)
 
     for result in results:
         metrics = json.loads((result.out_dir / "metrics.json").read_text())
         assert metrics["protocols"].keys() == {"paper", "kfold", "grouped", "lodo"}
+        assert metrics["registered"]["protocols"].keys() == {"grouped", "lodo"}
         assert (result.out_dir / "model.skops").is_file()
+        predictions = pl.read_parquet(result.out_dir / "predictions.parquet")
+        registered = predictions.filter(pl.col("protocol") == "registered/grouped")
+        assert registered.height == metrics["registered"]["data_size"]
+        assert registered.select(pl.col("lo_n") <= pl.col("estimated_n")).to_series().all()
+        assert predictions.filter(pl.col("protocol") == "paper")["lo_n"].is_null().all()
 
 
 def test_a_lake_without_revolutions_is_a_clear_error(tmp_path: Path) -> None:

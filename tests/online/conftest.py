@@ -113,6 +113,41 @@ def quick_models(lake_revolutions: pl.DataFrame):
     return ForceModels(models, 71)
 
 
+def with_trust(models, lake_revolutions: pl.DataFrame):
+    """Copies of ``models`` given a domain check and a 90 % interval, cheaply (in-sample residuals).
+
+    The online tests check the plumbing (the stream gives what ``predict_with_trust`` gives), not
+    the calibration: the registered models' are calibrated on runs held out (``models.registered``).
+    """
+    import copy
+
+    from tirelake.models import dataset_for
+    from tirelake.models.conformal import ConformalInterval
+    from tirelake.models.domain import InputDomain
+    from tirelake.online.models import ForceModel, ForceModels
+
+    out = []
+    for model in models.models:
+        estimator = copy.deepcopy(model.estimator)
+        dataset = dataset_for(lake_revolutions, model.force, estimator.method)
+        estimator.domain_ = InputDomain().fit(dataset.X, dataset.groups)
+        estimator.interval_ = ConformalInterval(0.9).fit(dataset.y, estimator.predict(dataset.X))
+        out.append(ForceModel(model.force, estimator, model.axes, uri=model.uri))
+    return ForceModels(out, models.n_points)
+
+
+@pytest.fixture(scope="session")
+def trusted_models(quick_models, lake_revolutions: pl.DataFrame):
+    """``quick_models`` with ``domain_`` and ``interval_``, as the registered models carry them."""
+    return with_trust(quick_models, lake_revolutions)
+
+
+@pytest.fixture(scope="session")
+def trusting():
+    """``with_trust(models, lake_revolutions)`` as a fixture (conftest helpers are not importable)."""
+    return with_trust
+
+
 @dataclass(frozen=True)
 class ChampionStore:
     uri: str

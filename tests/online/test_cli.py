@@ -43,8 +43,10 @@ def test_estimate_writes_the_revolutions_and_matches_the_batch_nrms(
     out = tmp_path / "est" / f"{RUN}.parquet"
     result = runner.invoke(app, ["estimate", str(run.tdms), "--dat", str(run.dat), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert f"{RUN}:" in result.output and "usable" in result.output
+    assert f"{RUN}:" in result.output and "usable" in result.output and "out of domain" in result.output
     frame = pl.read_parquet(out)
+    trust = {"fz_lo_n", "fz_hi_n", "fz_domain_score", "fz_out_of_domain", "out_of_domain"}
+    assert trust <= set(frame.columns)
     for column in ("run", "revolution", "t_center_s", "speed_kph", "fx_n", "fy_n", "fz_n", "usable",
                    "flag_nan", "flag_irregular", "reason", "fz_n_measured"):  # fmt: skip
         assert column in frame.columns

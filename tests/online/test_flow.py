@@ -22,7 +22,8 @@ def test_the_flow_estimates_like_the_cli_and_publishes_the_nrms(champions, raw_r
         assert state.is_completed(), state
         summary = state.result()
         artifact = Artifact.get("estimate-forces-nrms")
-    assert artifact is not None and "Fz" in str(artifact.data)
+    assert artifact is not None and "Fz" in str(artifact.data) and "coverage" in str(artifact.data)
+    assert "out_of_domain_share" in str(artifact.data) and summary["out_of_domain"]["any"] >= 0
     assert summary["revolutions"] == direct.revolutions and summary["nrms"]["Fz"] == pytest.approx(
         direct.scores["Fz"], rel=1e-12
     )

@@ -16,7 +16,13 @@ from tirelake.report.table import champions, load_rows
 
 
 def _write_outputs(
-    models: Path, force: str, method: str, nrms: dict[str, float], seconds: float, size: int
+    models: Path,
+    force: str,
+    method: str,
+    nrms: dict[str, float],
+    seconds: float,
+    size: int,
+    registered: dict | None = None,
 ) -> None:
     folder = models / f"{force}-{method}"
     folder.mkdir(parents=True)
@@ -35,6 +41,8 @@ def _write_outputs(
         "train_seconds": seconds,
         "test_rmse_n": 42.0,
     }
+    if registered is not None:
+        metrics["registered"] = registered
     (folder / "metrics.json").write_text(json.dumps(metrics))
     (folder / "folds.json").write_text(
         json.dumps({"kfold": list(np.linspace(nrms["kfold"] * 0.8, nrms["kfold"] * 1.3, 10))})
@@ -114,6 +122,57 @@ def test_figures_and_plot_data_are_written(models: Path, tmp_path: Path) -> None
     }
     estimates = pl.read_csv(tmp_path / "reports" / "plots" / "estimates_Fz.csv")
     assert estimates.columns == ["test_revolution", "measured_n", "nn", "rf"]
+
+
+def _registered(pooled: float, coverage: float, width: float, ood: float) -> dict:
+    by_maneuver = {"cornering": coverage - 0.1, "free_rolling": coverage + 0.05}
+    interval = {"coverage": coverage, "width_mean_n": width, "n": 500, "by_maneuver": by_maneuver}
+    return {
+        "data_size": 500,
+        "maneuvers": "all",
+        "by_maneuver": {"cornering": 200, "free_rolling": 300},
+        "interval": {"half_width_n": width / 2, "confidence": 0.9},
+        "protocols": {
+            "grouped": {"nrms_pooled": pooled, "interval": interval, "out_of_domain_share": ood},
+            "lodo": {"nrms_pooled": 2 * pooled, "interval": {**interval, "coverage": 0.7},
+                     "out_of_domain_share": 0.25},
+        },
+    }  # fmt: skip
+
+
+def test_the_registered_models_table_and_their_champion(tmp_path: Path) -> None:
+    root = tmp_path / "models"
+    # the paper's role prefers the forest on runs held out (2.0 < 2.5) ...
+    _write_outputs(root, "Fy", "rf", {"kfold": 1.0, "grouped": 2.0, "lodo": 3.0}, 1.0, 100,
+                   _registered(4.0, 0.905, 812.0, 0.011))  # fmt: skip
+    # ... the whole-range models prefer the network: the champion is the registered role's
+    _write_outputs(root, "Fy", "nn", {"kfold": 1.0, "grouped": 2.5, "lodo": 3.0}, 1.0, 100,
+                   _registered(3.0, 0.881, 640.0, 0.02))  # fmt: skip
+    report = build_report(root, tmp_path / "reports")
+    assert champions(load_rows(root)) == {"Fy": "nn"}
+    assert "## The registered models" in report.markdown
+    nn_row = next(
+        line for line in report.markdown.splitlines()
+        if line.startswith("| Fy | Neural network") and "| 500 |" in line
+    )  # fmt: skip
+    cells = [c.strip() for c in nn_row.split("|")[1:-1]]
+    assert "★" in cells[1]
+    assert cells[2:] == [
+        "500",
+        "3.00",
+        "6.00",
+        "320",
+        "88.1",
+        "78.1 (cornering)",
+        "640",
+        "70.0",
+        "2.0 / 25.0",
+    ]
+    assert "cornering 200, free_rolling 300" in report.markdown
+    doc = json.loads(report.metrics_path.read_text())
+    assert doc["champion"] == {"Fy": "nn"}
+    assert doc["registered"]["Fy/rf"]["coverage_runs_held_out"] == 0.905
+    assert doc["registered"]["Fy/nn"]["out_of_domain_day_held_out"] == 0.25
 
 
 def test_no_training_outputs_is_a_clear_error(tmp_path: Path) -> None:

@@ -1,8 +1,9 @@
 """``tirelake estimate RUN.tdms`` (alias ``estimate-forces``) and ``tirelake export-onnx``.
 
 ``estimate`` streams one raw run through the online estimator with the registered champions and
-writes one row per revolution (time, revolution, speed, Fx, Fy, Fz, quality flags); with its
-Flat-Trac ``.dat`` also NRMS against it and a measured-vs-estimated PNG
+writes one row per revolution (time, revolution, speed, Fx, Fy, Fz, their 90 % intervals and
+domain checks, quality flags); with its Flat-Trac ``.dat`` also NRMS, interval coverage and
+out-of-domain share against it and a measured-vs-estimated PNG
 (``tirelake.flows.estimate.estimate_run``, the function the Prefect flow ``estimate-forces``
 runs). ``export-onnx`` writes the champions to ONNX with their scaling in the graph, checks each
 against the original and logs it next to the model in MLflow (``tirelake.online.export``).
@@ -25,8 +26,11 @@ ESTIMATE_HELP = (
     "Reads RUN.tdms (and --dat RUN.dat), the campaign.yaml beside or above it for the DAQ rate, encoder "
     "counts and sensor range (or the options), params.yaml's featurize knobs, and the models "
     "models:/tire-{force}@champion from MLflow. Writes --out (Parquet or CSV, default "
-    "reports/estimates/<run>.parquet); with --dat also <out>.nrms.json (NRMS against the Flat-Trac, aligned "
-    "with the ingest's clock fit) and <out>.png (measured vs estimated)."
+    "reports/estimates/<run>.parquet), each force with its 90 % interval (fx_lo_n, fx_hi_n …) and domain "
+    "check (fx_domain_score, fx_out_of_domain …, out_of_domain: still estimated); with --dat also "
+    "<out>.nrms.json "
+    "(NRMS against the Flat-Trac, aligned with the ingest's clock fit, interval coverage and width, "
+    "out-of-domain share) and <out>.png (measured vs estimated, the interval as a band)."
 )
 EXPORT_HELP = (
     "Export the force models (default: the registered champions) to ONNX with the min-max scaling in the "
@@ -58,6 +62,13 @@ def _force_uris(pairs: list[str] | None) -> dict[str, str]:
             raise BadInputError(f"--model {pair!r}: write FORCE=URI with FORCE one of Fx, Fy, Fz")
         out[force] = uri
     return out
+
+
+def _out_of_domain(result) -> str:
+    """ "3 of the usable out of domain (Fy 3)": the usable revolutions some model never saw the like of."""
+    counts = result.out_of_domain
+    per_force = ", ".join(f"{force} {n}" for force, n in counts.items() if force != "any" and n)
+    return f"{counts['any']} of the usable out of domain" + (f" ({per_force})" if per_force else "")
 
 
 def _run_estimate(progress, name: str, run):
@@ -134,19 +145,23 @@ def register(app: typer.Typer) -> None:
             return
         if not quiet and result.scores:
             table = Table(title=f"{result.run}: online estimates vs Flat-Trac (NRMS = rms error / max|F|)")
-            for column in ("force", "method", "revolutions", "NRMS %", "RMSE N", "max|F| N"):
+            columns = ("force", "method", "revolutions", "NRMS %", "RMSE N", "max|F| N",
+                       "90 % interval covers", "± N", "out of domain")  # fmt: skip
+            for column in columns:
                 table.add_column(column)
             methods = {m["force"]: m["method"] for m in result.models}
             for force, s in result.scores.items():
                 table.add_row(
                     force, methods.get(force, "?"), str(s["revolutions"]), f"{s['nrms_pct']:.2f}",
-                    f"{s['rmse_n']:.1f}", f"{s['max_abs_n']:.0f}",
+                    f"{s['rmse_n']:.1f}", f"{s['max_abs_n']:.0f}", f"{s['coverage']:.0%}",
+                    f"{s['width_mean_n'] / 2:.0f}", str(s["out_of_domain"]),
                 )  # fmt: skip
             Console().print(table)
         extra = f"; NRMS in {result.scores_path}, figure {result.plot}" if result.scores_path else ""
         typer.echo(
             f"{result.run}: {result.revolutions} revolutions, {result.usable} usable, "
-            f"{result.revolutions - result.usable} flagged in {result.seconds:.1f} s → {result.out}{extra}"
+            f"{result.revolutions - result.usable} flagged, {_out_of_domain(result)} "
+            f"in {result.seconds:.1f} s → {result.out}{extra}"
         )
 
     # The issue's and the Prefect flow's name for the same command.

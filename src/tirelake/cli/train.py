@@ -39,8 +39,9 @@ def register(app: typer.Typer) -> None:
         Reads the revolutions of one campaign; writes, per (force, method), <out>/<force>-<method>/
         with metrics.json (every protocol's NRMS, RMSE, times, sizes), folds.json, predictions.parquet
         and model.skops; logs a child run to MLflow (params.yaml train.mlflow_uri, default
-        sqlite:///<project>/mlflow.db), registers the model as tire-fx|fy|fz and moves the
-        `champion` alias to the session's best method by the grouped protocol.
+        sqlite:///<project>/mlflow.db), registers the whole-range model (every labelled
+        revolution, with its out-of-domain check and 90 % interval) as tire-fx|fy|fz and moves the
+        `champion` alias to the session's best method on runs held out.
         """
         from rich.console import Console
         from rich.table import Table
@@ -58,9 +59,14 @@ def register(app: typer.Typer) -> None:
             s = result.summary
             protocols = "  ".join(f"{p} {v['nrms_mean']:.2f}" for p, v in s["protocols"].items())
             champion = f"  champion: {result.champion[1]}" if result.champion else ""
+            reg = s["registered"]
+            held = reg["protocols"]["grouped"]
             console.print(
                 f"{result.force}-{result.method}: n={s['data_size']}  NRMS % {protocols}  "
-                f"({result.seconds:.1f} s){champion}"
+                f"({result.seconds:.1f} s){champion}\n"
+                f"  registered (whole range, n={reg['data_size']}): runs held out NRMS "
+                f"{held['nrms_pooled']:.2f} %, 90 % interval ±{reg['interval']['half_width_n']:.0f} N "
+                f"covering {100 * held['interval']['coverage']:.1f} % of held-out revolutions"
             )
 
         results = train_all(
@@ -73,8 +79,14 @@ def register(app: typer.Typer) -> None:
             track=track,
             on_result=show,
         )
-        table = Table(title="test NRMS (%) by protocol; paper split's training time")
-        for column in ("force", "method", "n", "paper", "kfold mean", "grouped mean", "lodo mean", "train s"):
+        table = Table(
+            title="NRMS (%) by protocol (paper's role); paper split's training time; registered model: "
+            "NRMS (%) on runs held out, 90 % interval ± N (its coverage %)"
+        )
+        for column in (
+            "force", "method", "n", "paper", "kfold mean", "grouped mean", "lodo mean", "train s",
+            "registered", "± N (cov %)",
+        ):  # fmt: skip
             table.add_column(column)
         for r in results:
             p = r.summary["protocols"]
@@ -88,5 +100,8 @@ def register(app: typer.Typer) -> None:
                 f"{r.summary.get('test_nrms', float('nan')):.2f}",
                 *cells,
                 f"{r.summary.get('train_seconds', float('nan')):.1f}",
+                f"{r.summary['registered']['protocols']['grouped']['nrms_pooled']:.2f}",
+                f"{r.summary['registered']['interval']['half_width_n']:.0f} "
+                f"({100 * r.summary['registered']['protocols']['grouped']['interval']['coverage']:.1f})",
             )
         Console().print(table)

@@ -7,9 +7,11 @@ from the ``campaign.yaml`` found beside or above the file (or explicit options),
 knobs from params.yaml's ``featurize`` section, the models from the MLflow registry
 (``models:/tire-fx@champion`` …). The recording is fed to ``online.StreamingEstimator`` in DAQ-sized
 chunks — the same code that would run on the stream — and the estimates are written to Parquet
-or CSV. With the ``.dat``: its clock is aligned to the DAQ's with the ingest's own fit
-(``ingest.clock.fit_clocks``, the same wheel-speed check, the same sign conversion), every
-revolution gets its measured forces, and NRMS and a measured-vs-estimated figure are written.
+or CSV, each force with its 90 % interval and domain check (``online.trust``). With the ``.dat``:
+its clock is aligned to the DAQ's with the ingest's own fit (``ingest.clock.fit_clocks``, the same
+wheel-speed check, the same sign conversion), every revolution gets its measured forces, and NRMS,
+the intervals' coverage and mean width, the out-of-domain share and a measured-vs-estimated figure
+(the interval as a band, out-of-domain revolutions marked) are written.
 
 Bad input (a missing file, no campaign.yaml and no options, no registered champion, a .dat whose
 clocks cannot be aligned, an output suffix other than .parquet/.csv) is a ``BadInputError`` raised
@@ -36,7 +38,7 @@ from tirelake.features.inputs import FORCE_CHANNELS, RunForces
 from tirelake.features.params import FeatureParams
 from tirelake.models.dataset import FORCES
 from tirelake.online.config import StreamConfig
-from tirelake.online.estimate import RevolutionEstimate, estimates_frame
+from tirelake.online.estimate import OUT_OF_DOMAIN_COLUMNS, RevolutionEstimate, estimates_frame
 from tirelake.online.estimator import StreamingEstimator, StreamStats
 from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels, load_models
 from tirelake.online.scoring import add_labels, measured_vs_estimated, score
@@ -70,6 +72,13 @@ class EstimateResult:
     def usable(self) -> int:
         return int(self.frame["usable"].sum()) if self.frame.height else 0
 
+    @property
+    def out_of_domain(self) -> dict[str, int]:
+        """Usable revolutions whose windows some force's model never saw the like of, per force and any."""
+        usable = self.frame.filter(pl.col("usable"))
+        counts = {force: int(usable[column].sum()) for force, column in OUT_OF_DOMAIN_COLUMNS.items()}
+        return counts | {"any": int(usable["out_of_domain"].sum())}
+
     def summary(self) -> dict[str, Any]:
         return {
             "run": self.run,
@@ -78,6 +87,7 @@ class EstimateResult:
             "revolutions": self.revolutions,
             "usable": self.usable,
             "flagged": self.revolutions - self.usable,
+            "out_of_domain": self.out_of_domain,
             "models": self.models,
             "nrms": self.scores,
             "plot": str(self.plot) if self.plot else None,
@@ -86,6 +96,11 @@ class EstimateResult:
             "notes": self.notes + self.stats.notes,
             "nrms_definition": (
                 "sqrt(mean((F - F_hat)^2)) / max|F| x 100 % (the paper's eq. 2 lacks the mean and root)"
+            ),
+            "trust_definition": (
+                "coverage: share of usable revolutions whose measured force lies in the model's 90 % "
+                "conformal interval [lo, hi]; width_mean_n: mean hi - lo; out_of_domain(_share): usable "
+                "revolutions whose domain score exceeds the model's threshold (still estimated)"
             ),
         }
 
@@ -307,6 +322,13 @@ def estimate_run(
 # ------------------------------------------------------------------------------------- Prefect
 
 
+def _cell(value: Any) -> Any:
+    """A table artifact's cell: floats to 3 decimals, NaN (a model without intervals) as empty."""
+    if not isinstance(value, float):
+        return value
+    return round(value, 3) if np.isfinite(value) else None
+
+
 @task(name="estimate-run", cache_policy=NO_CACHE, task_run_name="estimate-{tdms}")
 def estimate_task(tdms: str, options: dict[str, Any]) -> dict[str, Any]:
     result = estimate_run(Path(tdms), **options)
@@ -337,22 +359,24 @@ def estimate_forces(
     summary = estimate_task(tdms, options)
     if summary.get("nrms"):
         rows = [
-            {"force": force, **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in s.items()}}
-            for force, s in summary["nrms"].items()
+            {"force": force, **{k: _cell(v) for k, v in s.items()}} for force, s in summary["nrms"].items()
         ]
         create_table_artifact(
-            key="estimate-forces-nrms", table=rows, description="NRMS against the Flat-Trac"
+            key="estimate-forces-nrms",
+            table=rows,
+            description="NRMS, 90 % interval coverage and width, out-of-domain share vs the Flat-Trac",
         )
+    outside = summary["out_of_domain"]["any"]
     create_markdown_artifact(
         key="estimate-forces-summary",
         markdown=(
             f"**{summary['run']}**: {summary['revolutions']} revolutions, {summary['usable']} usable, "
-            f"{summary['flagged']} flagged → `{summary['out']}`"
+            f"{summary['flagged']} flagged, {outside} of the usable out of domain → `{summary['out']}`"
         ),
     )
     print(
-        f"{summary['run']}: {summary['revolutions']} revolutions ({summary['usable']} usable)"
-        f" → {summary['out']}"
+        f"{summary['run']}: {summary['revolutions']} revolutions ({summary['usable']} usable, "
+        f"{outside} out of domain) → {summary['out']}"
     )
     return summary
 

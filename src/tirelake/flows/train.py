@@ -31,11 +31,23 @@ def train_task(lake: str, force: str, method: str, campaign: str, parent_run_id:
         "method": method,
         "test_nrms": result.summary.get("test_nrms"),
         **{f"{p}_nrms_mean": s["nrms_mean"] for p, s in result.summary["protocols"].items()},
+        **_registered_row(result.summary["registered"]),
         "train_seconds": result.summary.get("train_seconds"),
         "data_size": result.summary["data_size"],
         "model_version": result.model_version,
         "champion": result.champion,
     }
+
+
+def _registered_row(registered: dict[str, Any]) -> dict[str, Any]:
+    """The registered (whole-range) model's numbers: pooled NRMS, interval coverage, out-of-domain share."""
+    row: dict[str, Any] = {"registered_data_size": registered["data_size"]}
+    for name, p in registered["protocols"].items():
+        row[f"registered_{name}_nrms"] = p["nrms_pooled"]
+        if p.get("interval"):
+            row[f"registered_{name}_coverage"] = p["interval"]["coverage"]
+    row["interval_half_width_n"] = registered["interval"]["half_width_n"]
+    return row
 
 
 @flow(name="train-models", log_prints=True)

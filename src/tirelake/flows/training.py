@@ -1,12 +1,22 @@
-"""Training, the step: every (force, method) under every protocol, tracked in MLflow, registered, and the
-champion of each force chosen by the grouped protocol.
+"""Training, the step: every (force, method) in two roles, tracked in MLflow, registered, and the
+champion of each force chosen by runs held out.
 
 ``train_force_method`` is the one step: the CLI (what a DVC stage runs) and the Prefect task call
-it alike. It reads the ``revolutions`` table from the lake, runs the protocols side by side
-(tirelake.models.protocols), writes the stage's outputs (metrics JSON for ``dvc metrics``, fold
-NRMS and predictions for the report, the fitted model), and logs one MLflow child run under the
-session's parent with params, metrics, per-epoch histories (``log_batch``), the scaler, plots and
-the model (skops, with signature and input example), registered as ``tire-fx|fy|fz``.
+it alike. It reads the ``revolutions`` table from the lake and trains two roles
+(``tirelake.models.registered``):
+
+* **the paper's**: its maneuver filters and its four protocols side by side
+  (``tirelake.models.protocols``), for the NRMS table;
+* **the registered**: every labelled revolution (``train.registered.maneuvers``), evaluated by
+  runs and the day held out, fitted on all of them, with its out-of-domain check and its 90 %
+  conformal interval calibrated by run. This is the model saved (``model.skops``) and registered
+  as ``tire-fx|fy|fz``; ``@champion`` goes to the method with the best runs-held-out NRMS of
+  this role.
+
+It writes the stage's outputs (metrics JSON for ``dvc metrics``, fold NRMS and predictions of both
+roles for the report, the registered model), and logs one MLflow child run under the session's
+parent with params, metrics of both roles, per-epoch histories (``log_batch``), the scaler, the
+domain and interval descriptions, plots and the model (skops, with signature and input example).
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ from tirelake.lake import store
 from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, evaluate, make_estimator
 from tirelake.models.dataset import FORCES
+from tirelake.models.registered import RegisteredRole, same_samples, train_registered
 
 PROTOCOLS = ("paper", "kfold", "grouped", "lodo")
 PIP_REQUIREMENTS = ["numpy==2.4.6", "scikit-learn==1.9.1", "skops==0.16.0", "torch==2.13.0", "polars==2.2.0"]
@@ -46,6 +57,7 @@ class TrainResult:
     champion: tuple[str, str, float] | None = None
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
+    registered: RegisteredRole | None = field(default=None, repr=False)
 
 
 def _train_params(params: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -112,6 +124,32 @@ def _protocol_options(train: dict[str, Any]) -> dict[str, dict[str, Any]]:
     }
 
 
+def _registered_options(train: dict[str, Any]) -> dict[str, Any]:
+    """params.yaml's ``train.registered``: what the registered models learn from, and their trust."""
+    section = dict(train.get("registered") or {})
+    maneuvers = section.pop("maneuvers", "all")
+    if maneuvers in (None, "all"):
+        maneuvers = None
+    elif isinstance(maneuvers, str):
+        maneuvers = [maneuvers]
+    out = {
+        "maneuvers": maneuvers,
+        "n_splits": int(section.pop("n_splits", train.get("n_splits", 10))),
+        "confidence": float(section.pop("confidence", 0.9)),
+        "adaptive": bool(section.pop("interval_adaptive", False)),
+        "domain": {
+            "n_components": section.pop("domain_components", 0.999),
+            "quantile": float(section.pop("domain_quantile", 0.99)),
+        },
+    }
+    if section:
+        raise BadInputError(
+            f"params.yaml train.registered: unknown key(s) {', '.join(sorted(section))}; it takes "
+            "maneuvers, n_splits, confidence, interval_adaptive, domain_components, domain_quantile"
+        )
+    return out
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
@@ -142,20 +180,36 @@ def train_force_method(
         raise BadInputError(f"unknown force {force!r}: choose one of {', '.join(FORCES)}")
     frame, campaign, data_hash = table or revolutions_for(lake, campaign, _window_points(all_params))
     axes = (train.get("axes") or {}).get(force)
-    dataset = dataset_for(frame, force, method, **({"axes": axes} if axes else {}))
+    layout = {"axes": axes} if axes else {}
+    dataset = dataset_for(frame, force, method, **layout)
     estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
     protocols = tuple(train.get("protocols") or PROTOCOLS)
     results = evaluate(dataset, estimator, protocols, _protocol_options(train))
-    model = results["paper"].model if "paper" in results else None
+    options = _registered_options(train)
+    whole = dataset_for(frame, force, method, maneuvers=options["maneuvers"], **layout)
+    reuse = results if same_samples(dataset, whole) else None
+    role = train_registered(
+        whole,
+        estimator,
+        n_splits=options["n_splits"],
+        random_state=int(train.get("random_state", 0)),
+        confidence=options["confidence"],
+        adaptive=options["adaptive"],
+        domain=options["domain"],
+        reuse=reuse,
+    )
+    model = role.model
     out_dir = (out_root or resolve(train.get("out", "data/models"))) / f"{force}-{method}"
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = _summary(force, method, campaign, data_hash, dataset, estimator, results)
-    _write_outputs(out_dir, summary, results, dataset, model)
+    summary["registered"] = _plain(role.summary(whole, options["maneuvers"]))
+    _write_outputs(out_dir, summary, results, dataset, model, role)
     result = TrainResult(
-        force, method, campaign, summary, out_dir, notes=[r.note for r in results.values() if r.note]
-    )
+        force, method, campaign, summary, out_dir, notes=[r.note for r in results.values() if r.note],
+        registered=role,
+    )  # fmt: skip
     if track:
-        _track(result, results, dataset, model, all_params, data_hash, parent_run_id)
+        _track(result, results, dataset, whole, model, all_params, data_hash, parent_run_id)
     result.seconds = time.perf_counter() - started
     return result
 
@@ -189,22 +243,32 @@ def _summary(force, method, campaign, data_hash, dataset, estimator, results) ->
     return _plain(out)
 
 
-def _write_outputs(out_dir: Path, summary: dict[str, Any], results, dataset, model) -> None:
-    """What the DVC stage declares: metrics.json (small, diffable), folds.json, predictions, model."""
+def _write_outputs(out_dir: Path, summary: dict[str, Any], results, dataset, model, role) -> None:
+    """What the DVC stage declares: metrics.json (small, diffable), folds.json, predictions, model.
+
+    ``predictions.parquet`` holds the held-out predictions of both roles: the paper's protocols
+    (``protocol`` = paper, kfold, grouped, lodo) and the registered role's (``registered/grouped``,
+    ``registered/lodo``) with their interval (``lo_n``, ``hi_n``) and domain check
+    (``domain_score``, ``out_of_domain``), each from a calibration that never saw the revolution.
+    """
     import skops.io as sio
 
     (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     folds = {name: [float(v) for v in r.nrms_values] for name, r in results.items()}
+    folds |= {f"registered/{name}": [float(v) for v in r.nrms_values] for name, r in role.results.items()}
     (out_dir / "folds.json").write_text(json.dumps(folds, indent=2) + "\n")
     frames = [
         r.predictions(dataset).with_columns(pl.lit(name).alias("protocol")) for name, r in results.items()
     ]
-    pl.concat(frames, how="vertical_relaxed").write_parquet(out_dir / "predictions.parquet")
-    if model is not None:
-        sio.dump(model, out_dir / "model.skops")
+    frames.append(role.predictions())
+    pl.concat(frames, how="diagonal_relaxed").write_parquet(out_dir / "predictions.parquet")
+    sio.dump(model, out_dir / "model.skops")
 
 
-def _track(result: TrainResult, results, dataset, model, all_params, data_hash, parent_run_id) -> None:
+def _track(
+    result: TrainResult, results, paper_data, dataset, model, all_params, data_hash, parent_run_id
+) -> None:
+    """One child run: both roles' params and metrics, plots, the registered model and its trust."""
     import matplotlib.pyplot as plt
     import mlflow
     from mlflow.models import infer_signature
@@ -212,6 +276,8 @@ def _track(result: TrainResult, results, dataset, model, all_params, data_hash, 
 
     from tirelake.models.plots import measured_vs_estimated, residuals
 
+    role = result.registered
+    assert role is not None
     train = _train_params(all_params)
     tracking.setup(train.get("mlflow_uri"))
     experiment_id = tracking.ensure_experiment(result.campaign)
@@ -224,6 +290,7 @@ def _track(result: TrainResult, results, dataset, model, all_params, data_hash, 
     }
     parent = parent_run_id or tracking.session_parent(experiment_id, session, tags, f"training on {session}")
     name = f"{result.force}-{result.method}"
+    registered = result.summary["registered"]
     with mlflow.start_run(
         experiment_id=experiment_id,
         run_name=name,
@@ -237,13 +304,19 @@ def _track(result: TrainResult, results, dataset, model, all_params, data_hash, 
                 "force": result.force,
                 "method": result.method,
                 "axes": ",".join(dataset.axes),
-                "data_size": len(dataset),
+                "data_size": result.summary["data_size"],
                 "protocols": ",".join(results),
+                "registered.maneuvers": ",".join(registered["maneuvers"])
+                if isinstance(registered["maneuvers"], list)
+                else registered["maneuvers"],
+                "registered.data_size": registered["data_size"],
+                "registered.confidence": role.interval.confidence,
             }
         )
         metrics: dict[str, float] = {}
         for r in results.values():
             metrics |= {k.replace("/", "."): float(v) for k, v in r.metrics().items()}
+        metrics |= role.metrics()
         if "paper" in results:
             fold = results["paper"].folds[0]
             metrics |= {
@@ -256,54 +329,74 @@ def _track(result: TrainResult, results, dataset, model, all_params, data_hash, 
             if fold.val_nrms is not None:
                 metrics["val_nrms"] = fold.val_nrms
         mlflow.log_metrics(metrics)
-        if model is not None and getattr(model, "history_", None):
+        if getattr(model, "history_", None):
             tracking.log_metric_history(run.info.run_id, model.history_)
+        figures = [
+            (
+                measured_vs_estimated(
+                    role.frames["grouped"], f"{name}, registered (whole range): runs held out"
+                ),
+                "plots/registered_runs_held_out.png",
+            )
+        ]
         paper = results.get("paper")
-        if paper is not None and model is not None:
-            preds = paper.predictions(dataset)
-            for figure, path in (
+        if paper is not None:
+            preds = paper.predictions(paper_data)
+            figures += [
                 (
                     measured_vs_estimated(preds, f"{name} (paper split, test)"),
                     "plots/measured_vs_estimated.png",
                 ),
                 (residuals(preds, f"{name} (paper split, test)"), "plots/residuals.png"),
-            ):
-                mlflow.log_figure(figure, path)
-                plt.close(figure)
-            mlflow.log_dict(model.scaler_.to_dict(), "scaler.json")
-            mlflow.log_artifact(str(result.out_dir / "predictions.parquet"), "predictions")
-            keys = dataset.keys[paper.folds[0].test_index]
+            ]
+            keys = preds.select("campaign", "day", "run", "revolution")
             keys_path = result.out_dir / "paper_test_keys.parquet"
             keys.write_parquet(keys_path)
             mlflow.log_artifact(str(keys_path), "predictions")
-            example = dataset.X[:3]
-            info = mlflow.sklearn.log_model(
-                model,
-                name="model",
-                signature=infer_signature(example, model.predict(example)),
-                input_example=example,
-                registered_model_name=tracking.REGISTERED_MODEL[result.force],
-                skops_trusted_types=SKOPS_TRUSTED_TYPES,
-                pip_requirements=PIP_REQUIREMENTS,
+        for figure, path in figures:
+            mlflow.log_figure(figure, path)
+            plt.close(figure)
+        mlflow.log_dict(model.scaler_.to_dict(), "scaler.json")
+        mlflow.log_dict(
+            {"interval": role.interval.describe(), "domain": role.domain.describe()}, "trust.json"
+        )
+        mlflow.log_artifact(str(result.out_dir / "predictions.parquet"), "predictions")
+        example = dataset.X[:3]
+        info = mlflow.sklearn.log_model(
+            model,
+            name="model",
+            signature=infer_signature(example, model.predict(example)),
+            input_example=example,
+            registered_model_name=tracking.REGISTERED_MODEL[result.force],
+            skops_trusted_types=SKOPS_TRUSTED_TYPES,
+            pip_requirements=PIP_REQUIREMENTS,
+        )
+        result.model_version = str(info.registered_model_version)
+    client = MlflowClient()
+    model_name = tracking.REGISTERED_MODEL[result.force]
+    version_tags = {
+        "method": result.method,
+        tracking.TAG_SESSION: session,
+        "data_hash": data_hash,
+        "run_id": result.run_id or "",
+        "role": "registered: every labelled revolution (whole operating range)",
+        "interval_half_width_n": f"{role.interval.half_width_n:.3f}",
+        "domain_threshold": f"{role.domain.threshold_:.4f}",
+    }
+    # Paper-role numbers keep their tag names; the champion is chosen on the registered role's
+    # pooled NRMS of runs held out (``registered.<protocol>_nrms``, see tracking.set_champion).
+    for protocol, summary in result.summary["protocols"].items():
+        version_tags[f"{protocol}_nrms_mean"] = f"{summary['nrms_mean']:.6f}"
+    for protocol, summary in registered["protocols"].items():
+        version_tags[f"registered.{protocol}_nrms"] = f"{summary['nrms_pooled']:.6f}"
+        if summary.get("interval"):
+            version_tags[f"registered.{protocol}_interval_coverage"] = (
+                f"{summary['interval']['coverage']:.4f}"
             )
-            result.model_version = str(info.registered_model_version)
-    if result.model_version is not None:
-        client = MlflowClient()
-        model_name = tracking.REGISTERED_MODEL[result.force]
-        version_tags = {
-            "method": result.method,
-            tracking.TAG_SESSION: session,
-            "data_hash": data_hash,
-            "run_id": result.run_id or "",
-        }
-        for protocol, summary in result.summary["protocols"].items():
-            version_tags[f"{protocol}_nrms_mean"] = f"{summary['nrms_mean']:.6f}"
-        for key, value in version_tags.items():
-            client.set_model_version_tag(model_name, result.model_version, key, value)
-        protocol = train.get("champion_protocol", "grouped")
-        if protocol not in result.summary["protocols"]:
-            protocol = next(iter(result.summary["protocols"]))
-        result.champion = tracking.set_champion(result.force, session, protocol)
+    for key, value in version_tags.items():
+        client.set_model_version_tag(model_name, result.model_version, key, value)
+    protocol = train.get("champion_protocol", "grouped")
+    result.champion = tracking.set_champion(result.force, session, protocol)
 
 
 def train_all(

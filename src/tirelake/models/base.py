@@ -19,6 +19,11 @@ learning step, here once:
 
 Fitted models hold only numpy arrays and plain numbers, never torch objects, so they pickle and
 save with skops (see ``registry.SKOPS_TRUSTED_TYPES``) and predict without a training framework.
+
+A registered model also knows how far to trust it (``models.registered``): ``domain_`` (an
+``InputDomain``, the out-of-domain score and threshold) and ``interval_`` (a
+``ConformalInterval``, calibrated on runs held out) are set after its fit and saved with it;
+``predict_with_trust`` gives the estimate with both.
 """
 
 from __future__ import annotations
@@ -160,6 +165,23 @@ class ForceEstimator(RegressorMixin, BaseEstimator):
                 f"the model was fitted on {self.input_shape_}"
             )
         return self.scaler_.inverse_y(self._predict_scaled(self.scaler_.transform_x(X)))
+
+    def predict_with_trust(self, X: Any) -> dict[str, np.ndarray]:
+        """Estimates with their interval and domain check: ``estimate_n``, ``lo_n``, ``hi_n``,
+        ``domain_score``, ``out_of_domain`` (NaN / False where the model has no such calibration)."""
+        estimate = self.predict(X)
+        out = {"estimate_n": estimate}
+        interval = getattr(self, "interval_", None)
+        nan = np.full(estimate.shape, np.nan)
+        lo, hi = interval.bounds(estimate) if interval is not None else (nan, nan.copy())
+        out |= {"lo_n": lo, "hi_n": hi}
+        domain = getattr(self, "domain_", None)
+        if domain is not None:
+            score = domain.score(X)
+            out |= {"domain_score": score, "out_of_domain": score > domain.threshold_}
+        else:
+            out |= {"domain_score": nan.copy(), "out_of_domain": np.zeros(estimate.shape, dtype=bool)}
+        return out
 
     def _load_framework(self) -> None:
         """Import what the learning step needs, before its clock starts (once per process)."""

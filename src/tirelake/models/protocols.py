@@ -331,6 +331,30 @@ def leave_one_day_out(
     return ProtocolResult("lodo", dataset.force, estimator.method, folds, int(days.size))
 
 
+def fit_on_all(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    val_fraction: float = 0.15,
+    random_state: int = 0,
+) -> ForceEstimator:
+    """A fresh clone fitted on every sample: the registered model.
+
+    An early-stopped estimator stops on whole runs carved from the samples, as in the grouped
+    protocol (random revolutions with fewer than five runs); the others learn from all of them.
+    """
+    model = clone(estimator)
+    if not type(estimator).uses_validation:
+        return model.fit(dataset.X, dataset.y)
+    rng = np.random.default_rng(random_state)
+    train, val, _ = _carve_runs(dataset, np.arange(len(dataset)), val_fraction, rng)
+    if val.size:
+        model.fit(dataset.X[train], dataset.y[train], dataset.X[val], dataset.y[val])
+    else:
+        model.fit(dataset.X, dataset.y)
+    return model
+
+
 PROTOCOLS: dict[str, Callable[..., ProtocolResult]] = {
     "paper": paper_split,
     "kfold": kfold,

@@ -39,6 +39,8 @@ SKOPS_TRUSTED_TYPES: list[str] = [
     "tirelake.models.rnn.RecurrentRegressor",
     "tirelake.models.physics.PhysicsBaseline",
     "tirelake.models.scaling.MinMaxScaling",
+    "tirelake.models.domain.InputDomain",
+    "tirelake.models.conformal.ConformalInterval",
     "sklearn.tree._tree.Tree",
     "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
 ]

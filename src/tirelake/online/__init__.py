@@ -11,6 +11,7 @@ exports logged)::
     for chunk in daq:                                         # any chunk size, one sample to a run
         for estimate in stream.feed(chunk.ax, chunk.ay, chunk.az, chunk.encoder, chunk.index):
             use(estimate.revolution, estimate.forces, estimate.usable, estimate.reason)
+            trust(estimate.trust["Fz"].lo_n, estimate.trust["Fz"].hi_n, estimate.out_of_domain)
     stream.finish()
 
 ``export_models`` writes the models to ONNX with their scaling in the graph;
@@ -22,6 +23,7 @@ from tirelake.online.estimate import ESTIMATE_FLAGS, RevolutionEstimate, estimat
 from tirelake.online.estimator import Calibration, StreamingEstimator, StreamStats
 from tirelake.online.export import ExportResult, export_model, export_models
 from tirelake.online.models import DEFAULT_MODEL_URI, ForceModel, ForceModels, load_models
+from tirelake.online.trust import ForceTrust, Prediction
 
 __all__ = [
     "DEFAULT_MODEL_URI",
@@ -31,6 +33,8 @@ __all__ = [
     "ExportResult",
     "ForceModel",
     "ForceModels",
+    "ForceTrust",
+    "Prediction",
     "RevolutionEstimate",
     "StreamConfig",
     "StreamStats",

@@ -6,6 +6,11 @@ forces, and the same quality flags as the batch ``revolutions`` table (docs/feat
 their reasons. A flagged revolution carries NaN forces unless the estimator was asked to
 estimate flagged revolutions too: a consumer that ignores the flags still never reads a wrong
 number. ``estimates_frame`` turns the records into a polars frame (the CLI's Parquet or CSV).
+
+How far to trust each force (``online.trust``): its 90 % interval ``fx_lo_n``, ``fx_hi_n`` … (NaN
+where the force is), the domain score of the windows its model read ``fx_domain_score`` … (≈ 1
+typical) and ``fx_out_of_domain`` …, with ``out_of_domain`` for any force. Out of domain is not a
+quality flag: the revolution stays usable and its estimate is given; its interval promises nothing.
 """
 
 from __future__ import annotations
@@ -19,8 +24,20 @@ import polars as pl
 
 from tirelake.features.table import FLAG_COLUMNS
 from tirelake.features.table import FLAG_MEANING as TABLE_FLAG_MEANING
+from tirelake.online.trust import NO_TRUST, ForceTrust
 
 FORCE_COLUMNS: dict[str, str] = {"Fx": "fx_n", "Fy": "fy_n", "Fz": "fz_n"}
+PREFIXES: dict[str, str] = {"Fx": "fx", "Fy": "fy", "Fz": "fz"}
+INTERVAL_COLUMNS: dict[str, tuple[str, str]] = {f: (f"{p}_lo_n", f"{p}_hi_n") for f, p in PREFIXES.items()}
+DOMAIN_SCORE_COLUMNS: dict[str, str] = {f: f"{p}_domain_score" for f, p in PREFIXES.items()}
+OUT_OF_DOMAIN_COLUMNS: dict[str, str] = {f: f"{p}_out_of_domain" for f, p in PREFIXES.items()}
+# the interval and domain columns, in the table's order (after the forces)
+TRUST_COLUMNS = (
+    *(c for pair in INTERVAL_COLUMNS.values() for c in pair),
+    *DOMAIN_SCORE_COLUMNS.values(),
+    *OUT_OF_DOMAIN_COLUMNS.values(),
+    "out_of_domain",
+)
 # the batch table's flags, except "unlabelled" (a stream has no labels), and one of its own
 ESTIMATE_FLAGS = (*(f for f in FLAG_COLUMNS if f != "flag_unlabelled"), "flag_no_estimate")
 FLAG_MEANING = {
@@ -49,10 +66,16 @@ class RevolutionEstimate:
     t_a_s: float = math.nan  # the window's time span A–E (where labels are averaged)
     t_e_s: float = math.nan
     windows: np.ndarray | None = field(default=None, repr=False)  # (3, n_points): ax, ay, az in g
+    trust: dict[str, ForceTrust] = field(default_factory=dict)  # per force: interval and domain check
 
     @property
     def usable(self) -> bool:
         return not any(self.flags.values())
+
+    @property
+    def out_of_domain(self) -> bool:
+        """Some force's model reads windows unlike its training set (the estimate is still given)."""
+        return any(t.out_of_domain for t in self.trust.values())
 
     @property
     def latency_s(self) -> float:
@@ -69,6 +92,12 @@ class RevolutionEstimate:
         }
         for force, column in FORCE_COLUMNS.items():
             out[column] = self.forces.get(force, math.nan)
+        checks = {force: self.trust.get(force, NO_TRUST) for force in FORCE_COLUMNS}
+        for force, (lo, hi) in INTERVAL_COLUMNS.items():
+            out[lo], out[hi] = checks[force].lo_n, checks[force].hi_n
+        out |= {DOMAIN_SCORE_COLUMNS[f]: t.domain_score for f, t in checks.items()}
+        out |= {OUT_OF_DOMAIN_COLUMNS[f]: t.out_of_domain for f, t in checks.items()}
+        out["out_of_domain"] = self.out_of_domain
         out |= {name: self.flags.get(name, False) for name in ESTIMATE_FLAGS}
         out["usable"] = self.usable
         out |= {
@@ -87,6 +116,7 @@ def frame_schema() -> dict[str, pl.DataType]:
     floats = ("t_center_s", "t_ready_s", "speed_kph", "omega_rad_s", *FORCE_COLUMNS.values())
     schema: dict[str, pl.DataType] = {"revolution": pl.Int32()}
     schema |= {name: pl.Float64() for name in floats}
+    schema |= {c: pl.Float64() if c.endswith(("_n", "_score")) else pl.Boolean() for c in TRUST_COLUMNS}
     schema |= {name: pl.Boolean() for name in (*ESTIMATE_FLAGS, "usable")}
     schema["reason"] = pl.String()
     schema |= {name: pl.Float64() for name in ("b_deg", "c_deg", "d_deg", "c_sample", "t_a_s", "t_e_s")}
@@ -119,9 +149,13 @@ def estimates_frame(estimates: Sequence[RevolutionEstimate], windows: bool = Fal
 
 
 __all__ = [
+    "DOMAIN_SCORE_COLUMNS",
     "ESTIMATE_FLAGS",
     "FLAG_MEANING",
     "FORCE_COLUMNS",
+    "INTERVAL_COLUMNS",
+    "OUT_OF_DOMAIN_COLUMNS",
+    "TRUST_COLUMNS",
     "RevolutionEstimate",
     "estimates_frame",
     "frame_schema",

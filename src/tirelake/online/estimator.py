@@ -60,6 +60,7 @@ from tirelake.online.passage import (
 )
 from tirelake.online.revolutions import IndexTracker
 from tirelake.online.suspects import SuspectSamples
+from tirelake.online.trust import ForceTrust
 
 _PULSE, _BEGIN, _PASSAGE = 0, 1, 2  # event kinds; at the same sample pulses run first
 _REPLAN_SLOWER = 0.985  # a passage this much slower than the plan's speed (it allows 3 %) re-sizes the next
@@ -114,7 +115,9 @@ class StreamingEstimator:
 
     ``predict(revolution, windows, usable)`` returns the forces of one revolution from its (3,
     n_points) windows (``online.models.ForceModels.predictor()``); None estimates nothing (the
-    windows and flags alone, e.g. to build a training table).
+    windows and flags alone, e.g. to build a training table). When what it returns has a
+    ``trust`` (an ``online.trust.Prediction``), each estimate carries it: the forces' intervals
+    (NaN where a force is not given) and domain checks.
 
     ``calibration``: the patch's phase against the encoder (and the speed to size segments for)
     if already known — the sensor is glued once, so a previous run of the same mount, or the batch
@@ -555,10 +558,14 @@ class StreamingEstimator:
                     "before the first index pulse" if passage.revolution < 0 else "at the stream's edge"
                 )
         forces = {"Fx": math.nan, "Fy": math.nan, "Fz": math.nan}
+        trust: dict[str, ForceTrust] = {}
         if self.predict is not None and passage.found:
             estimated = self.predict(passage.revolution, passage.windows, usable)
+            trust = getattr(estimated, "trust", trust)
             if usable or cfg.estimate_flagged:
                 forces |= estimated
+            else:  # the forces are not given: neither are their intervals
+                trust = {force: t.without_interval() for force, t in trust.items()}
             if usable and not all(math.isfinite(v) for v in estimated.values()):
                 flags["flag_no_estimate"] = True
                 reasons.append("a model could not estimate this revolution")
@@ -580,6 +587,7 @@ class StreamingEstimator:
             t_a_s=passage.a_sample / fs,
             t_e_s=passage.e_sample / fs,
             windows=passage.windows if passage.found else None,
+            trust=trust,
         )
         if record.usable:
             self.stats.usable += 1

@@ -13,6 +13,10 @@ forces run as one block network with their scaling folded in (``fused_nets``: se
 per revolution for the three forces); the other estimators are called through ``predict``. The RNN
 needs its last revolutions: the predictor keeps the windows of the consecutive usable revolutions
 and answers NaN (flagged ``flag_no_estimate``) until it has enough.
+
+Each force also comes with how far to trust it (``online.trust``): its conformal interval and the
+domain score of the windows its model read, all forces' scores in one fused step; a model from
+an older registry, without ``domain_`` / ``interval_``, answers NaN there and is never out of domain.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from tirelake.errors import BadInputError
 from tirelake.models.base import ForceEstimator
 from tirelake.models.dataset import AXES, FORCES, PAPER_AXES
 from tirelake.models.nn import RpropNetRegressor
+from tirelake.online.trust import DomainScores, ForceTrust, Prediction, domain_of, interval_of
 
 DEFAULT_MODEL_URI = "models:/tire-{force}@champion"
 AXIS_ROW = {axis: k for k, axis in enumerate(AXES)}
@@ -84,7 +89,7 @@ def fused_nets(models: Sequence[ForceModel], n_points: int) -> tuple[tuple[str, 
         est = model.estimator
         scaler = est.scaler_
         w = [np.asarray(a, dtype=np.float64) for a in est.weights_]
-        columns = np.concatenate([np.arange(n_points) + AXIS_ROW[a] * n_points for a in model.axes])
+        columns = _columns(model.axes, n_points)
         folded = np.zeros((w[0].shape[0], width))
         folded[:, columns] = w[0] / scaler._x_span
         first_w.append(folded)
@@ -139,8 +144,15 @@ class ForceModels:
     def forces(self) -> tuple[str, ...]:
         return tuple(m.force for m in self.models)
 
-    def predictor(self) -> Callable[[int, np.ndarray, bool], dict[str, float]]:
-        """A fresh per-stream predictor: ``(revolution, windows (3, n_points), usable) -> {force: N}``."""
+    def predictor(self, trust: bool = True) -> Callable[[int, np.ndarray, bool], dict[str, float]]:
+        """A fresh per-stream predictor: ``(revolution, windows (3, n_points), usable) -> {force: N}``.
+
+        With ``trust`` (the default) the forces come as a ``Prediction`` (a dict) whose ``trust``
+        gives per force a ``ForceTrust``: the interval ``lo_n``, ``hi_n`` (estimate ∓ the model's
+        conformal half-width; NaN where the estimate is NaN or the model has no ``interval_``), the
+        ``domain_score`` of the windows it reads (for the RNN: this revolution's) and
+        ``out_of_domain``. ``trust=False`` gives the plain forces (the benchmark's reference).
+        """
         nets = [m for m in self.models if type(m.estimator) is RpropNetRegressor]
         depths = {len(m.estimator.weights_) for m in nets}
         fused: tuple[tuple[str, ...], Callable] | None = None
@@ -157,7 +169,7 @@ class ForceModels:
         sequences: dict[str, deque] = {force: deque(maxlen=h) for force, _, _, h in runners if h}
         last: dict[str, int] = {}
 
-        def predict(revolution: int, windows: np.ndarray, usable: bool) -> dict[str, float]:
+        def forces_of(revolution: int, windows: np.ndarray, usable: bool) -> dict[str, float]:
             out: dict[str, float] = {}
             if fused is not None:
                 values = fused[1](windows)
@@ -182,7 +194,7 @@ class ForceModels:
                     out[force] = math.nan  # never an exception that ends the stream
             return out
 
-        return predict
+        return _with_trust(forces_of, self.models, self.n_points) if trust else forces_of
 
     def predict_windows(self, windows: np.ndarray) -> dict[str, np.ndarray]:
         """Batch predictions for (n, 3, n_points) windows with each estimator's own ``predict`` (tests)."""
@@ -192,6 +204,55 @@ class ForceModels:
             X = windows[:, rows, :].reshape(windows.shape[0], -1)
             out[model.force] = model.estimator.predict(X)
         return out
+
+
+def _with_trust(
+    forces_of: Callable[[int, np.ndarray, bool], dict[str, float]],
+    models: Sequence[ForceModel],
+    n_points: int,
+) -> Callable[[int, np.ndarray, bool], Prediction]:
+    """``forces_of`` with each force's interval and domain check (``online.trust``) added.
+
+    The domain scores of all models with a ``domain_`` run as one fused step on the windows the
+    models read; a model without ``domain_`` / ``interval_`` gets NaN there, never out of domain.
+    """
+    scored = [m for m in models if domain_of(m.estimator) is not None]
+    scores = DomainScores([_columns(m.axes, n_points) for m in scored], [m.estimator.domain_ for m in scored])
+    slot = {m.force: k for k, m in enumerate(scored)}
+    # (force, half-width or None, the adaptive half-width's function or None, threshold, slot of
+    # its score; -1: the NaN appended). One width per force (the default) is a constant here.
+    checks = []
+    for model in models:
+        interval, domain = interval_of(model.estimator), domain_of(model.estimator)
+        half = float(interval.half_width_n) if interval is not None else None
+        grows = (
+            interval.half_width_one if interval is not None and getattr(interval, "adaptive", False) else None
+        )
+        threshold = float(domain.threshold_) if domain is not None else math.inf
+        checks.append((model.force, half, grows, threshold, slot.get(model.force, -1)))
+
+    new, isfinite, nan = tuple.__new__, math.isfinite, math.nan  # a NamedTuple without its __new__: 0.2 µs
+
+    def predict(revolution: int, windows: np.ndarray, usable: bool) -> Prediction:
+        forces = forces_of(revolution, windows, usable)
+        values = scores(windows) if scores.n else []
+        values.append(nan)
+        trust = {}
+        for force, half, grows, threshold, k in checks:
+            estimate, score = forces[force], values[k]
+            if half is None or not isfinite(estimate):  # no interval: NaN (math.nan, as the forces')
+                trust[force] = new(ForceTrust, (nan, nan, score, score > threshold))
+            else:
+                width = half if grows is None else grows(estimate)
+                trust[force] = new(ForceTrust, (estimate - width, estimate + width, score, score > threshold))
+        return Prediction(forces, trust)
+
+    return predict
+
+
+def _columns(axes: Sequence[str], n_points: int) -> np.ndarray:
+    """Flat indices into the (3, n_points) windows of the axes a model reads, in its order."""
+    return np.concatenate([np.arange(n_points) + AXIS_ROW[a] * n_points for a in axes])
 
 
 def _row_runner(est: ForceEstimator) -> Callable[[np.ndarray], float]:

@@ -1,6 +1,9 @@
-"""The NRMS table: the paper's Table 2 shape, our protocols beside it, and metrics for DVC.
+"""The NRMS table: the paper's Table 2 shape, our protocols beside it, the registered models, metrics for DVC.
 
-Input: the training step's ``<models>/<force>-<method>/metrics.json`` files.
+Input: the training step's ``<models>/<force>-<method>/metrics.json`` files. Two tables, one per
+role (``tirelake.models.registered``): the paper's (its maneuver filters and protocols, Table 2)
+and the registered models' (every labelled revolution; what ``estimate-forces`` uses), with their
+90 % intervals' coverage and width and their out-of-domain share on runs and the day held out.
 """
 
 from __future__ import annotations
@@ -23,8 +26,22 @@ PROTOCOL_NOTE = (
     "Test NRMS: the paper's protocol, a random 70/15/15 split of revolutions (neighbouring, nearly "
     "identical revolutions fall in both train and test). 10-fold CV: random folds of revolutions. "
     "Runs held out: grouped 10-fold, whole runs held out. Day held out: leave-one-day-out (the sensor "
-    "is re-glued between days). The champion of each force (★) is the best method by the runs-held-out "
-    "protocol, the one that says how an estimator does on a run it has never seen."
+    "is re-glued between days). The champion of each force (★) is the best registered model (second "
+    "table) on runs held out, the protocol that says how an estimator does on a run it has never seen."
+)
+REGISTERED_NOTE = (
+    "Registered models: trained on every labelled revolution of the campaign (free rolling's Fy ≈ 0 "
+    "and Fx ≈ 0 are labels too), so they cover the tire's whole operating range; this is what "
+    "`tirelake estimate`, `export-onnx` and `models:/tire-f?@champion` use. NRMS pooled over all "
+    "held-out revolutions (per-fold NRMS would divide a free-rolling fold's error by its tiny max|F|). "
+    "90 % interval: conformal (MAPIE), calibrated on out-of-fold residuals of runs held out; its "
+    "coverage is measured on folds of runs never used to calibrate it, and on each day with the "
+    "leave-one-day-out model and an interval calibrated on the other days; the least covered "
+    "maneuver shows where one width per force misses (a force near zero on most revolutions, Fx "
+    "outside the driving runs, gets a width that covers those and not the few that carry it). Out "
+    "of domain: share of "
+    "held-out revolutions above the domain threshold of a check fitted without them (≈ 1 % expected "
+    "on runs like the training runs)."
 )
 
 
@@ -36,6 +53,17 @@ class Row:
 
     def protocol(self, name: str, stat: str = "nrms_mean") -> float:
         return float(self.metrics.get("protocols", {}).get(name, {}).get(stat, math.nan))
+
+    def registered(self, name: str, *path: str) -> float:
+        """A number of the registered role's ``name`` protocol, by its path (``"interval", "coverage"``)."""
+        value: Any = self.metrics.get("registered", {}).get("protocols", {}).get(name, {})
+        for key in path:
+            value = value.get(key, {}) if isinstance(value, dict) else {}
+        return float(value) if isinstance(value, (int, float)) else math.nan
+
+    @property
+    def half_width_n(self) -> float:
+        return float(self.metrics.get("registered", {}).get("interval", {}).get("half_width_n", math.nan))
 
 
 def load_rows(models_dir: Path) -> list[Row]:
@@ -57,10 +85,13 @@ def load_rows(models_dir: Path) -> list[Row]:
 
 
 def champions(rows: list[Row], protocol: str = "grouped") -> dict[str, str]:
-    """Per force, the method with the lowest mean NRMS under ``protocol``."""
+    """Per force, the method with the lowest NRMS under ``protocol``: the registered role's pooled NRMS
+    where it ran that protocol (as ``tracking.set_champion`` chooses), else the paper role's mean."""
     best: dict[str, tuple[float, str]] = {}
     for row in rows:
-        value = row.protocol(protocol)
+        value = row.registered(protocol, "nrms_pooled")
+        if not math.isfinite(value):
+            value = row.protocol(protocol)
         if math.isfinite(value) and (row.force not in best or value < best[row.force][0]):
             best[row.force] = (value, row.method)
     return {force: method for force, (_, method) in best.items()}
@@ -117,7 +148,63 @@ def markdown(rows: list[Row], champion_protocol: str = "grouped") -> str:
         f"* {', '.join(sorted(forces))}, {names.get(protocol, protocol)}: {note}."
         for (protocol, note), forces in sorted(notes.items())
     ]
+    lines += registered_markdown(rows, best)
     return "\n".join(lines) + "\n"
+
+
+def _pct(value: float) -> str:
+    return _num(100 * value, 1)
+
+
+def _least_covered(registered: dict[str, Any]) -> str:
+    """The maneuver whose held-out revolutions the interval covers least: "26.5 (driving)".
+
+    Why in the table: one width per force is calibrated on all revolutions, and a force that is
+    near zero on most of them (Fx outside the driving runs) gets a width that covers those and
+    misses the few that carry the force; the overall coverage does not show it.
+    """
+    interval = registered.get("protocols", {}).get("grouped", {}).get("interval") or {}
+    by_maneuver = interval.get("by_maneuver") or {}
+    if not by_maneuver:
+        return "—"
+    maneuver = min(by_maneuver, key=by_maneuver.get)
+    return f"{_pct(float(by_maneuver[maneuver]))} ({maneuver})"
+
+
+def registered_markdown(rows: list[Row], best: dict[str, str]) -> list[str]:
+    """The second table: the registered (whole-range) models, their intervals and domain checks."""
+    rows = [r for r in rows if r.metrics.get("registered")]
+    if not rows:
+        return []
+    lines = [
+        "",
+        "## The registered models (whole operating range) and how far to trust them",
+        "",
+        "| Force | Method | Data size | Runs held out NRMS (%) | Day held out NRMS (%) "
+        "| 90 % interval ± (N) | Coverage, runs held out (%) | Least covered maneuver, runs held out (%) "
+        "| Mean width, runs held out (N) | Coverage, day held out (%) "
+        "| Out of domain, runs / day held out (%) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        reg = row.metrics["registered"]
+        star = " ★" if best.get(row.force) == row.method else ""
+        lines.append(
+            f"| {row.force} | {METHOD_NAMES.get(row.method, row.method)}{star} | {reg.get('data_size', '—')} "
+            f"| {_num(row.registered('grouped', 'nrms_pooled'))} "
+            f"| {_num(row.registered('lodo', 'nrms_pooled'))} "
+            f"| {_num(row.half_width_n, 0)} | {_pct(row.registered('grouped', 'interval', 'coverage'))} "
+            f"| {_least_covered(reg)} "
+            f"| {_num(row.registered('grouped', 'interval', 'width_mean_n'), 0)} "
+            f"| {_pct(row.registered('lodo', 'interval', 'coverage'))} "
+            f"| {_pct(row.registered('grouped', 'out_of_domain_share'))} / "
+            f"{_pct(row.registered('lodo', 'out_of_domain_share'))} |"
+        )
+    sizes = rows[0].metrics["registered"].get("by_maneuver") or {}
+    if sizes:
+        lines += ["", "Revolutions by maneuver: " + ", ".join(f"{m} {n}" for m, n in sizes.items()) + "."]
+    lines += ["", f"* {REGISTERED_NOTE}"]
+    return lines
 
 
 def metrics_document(rows: list[Row], champion_protocol: str = "grouped") -> dict[str, Any]:
@@ -130,4 +217,15 @@ def metrics_document(rows: list[Row], champion_protocol: str = "grouped") -> dic
             **{f"{p}_mean": round(row.protocol(p), 4) for p in ("kfold", "grouped", "lodo")},
         }
         out["train_seconds"][key] = round(float(row.metrics.get("train_seconds", math.nan)), 3)
+        if row.metrics.get("registered"):
+            out.setdefault("registered", {})[key] = {
+                "grouped_nrms": round(row.registered("grouped", "nrms_pooled"), 4),
+                "lodo_nrms": round(row.registered("lodo", "nrms_pooled"), 4),
+                "interval_half_width_n": round(row.half_width_n, 2),
+                "coverage_runs_held_out": round(row.registered("grouped", "interval", "coverage"), 4),
+                "width_mean_runs_held_out_n": round(row.registered("grouped", "interval", "width_mean_n"), 2),
+                "coverage_day_held_out": round(row.registered("lodo", "interval", "coverage"), 4),
+                "out_of_domain_runs_held_out": round(row.registered("grouped", "out_of_domain_share"), 4),
+                "out_of_domain_day_held_out": round(row.registered("lodo", "out_of_domain_share"), 4),
+            }
     return out

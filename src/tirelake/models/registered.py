@@ -1,0 +1,244 @@
+"""The registered role: a model for the tire's whole operating range that says how far to trust it.
+
+Two roles, both tracked (docs/models.md):
+
+* **The paper's role** (``protocols.evaluate`` on the paper's data): its maneuver filters (Fy on
+  cornering, Fx on driving) and its protocols, for ``reports/nrms_table.md``. Not registered.
+* **The registered role** (here): what ``estimate-forces``, ``export-onnx`` and
+  ``models:/tire-f?@champion`` use. A tire makes every kind of revolution, so the model is trained
+  on *every labelled revolution* of the campaign (free rolling has Fy ≈ 0 and Fx ≈ 0: those are
+  labels too). It is evaluated by runs held out (``grouped``, which also chooses the champion) and
+  by the day held out (``lodo``), then fitted on all runs, and given
+
+  * ``domain_``: an ``InputDomain`` fitted on its training windows, threshold calibrated on runs
+    held out (about 1 % of in-domain revolutions of a new run exceed it);
+  * ``interval_``: a ``ConformalInterval`` calibrated on the grouped protocol's out-of-fold
+    residuals (every residual from a model that never saw its run).
+
+Its NRMS on runs held out is *pooled*: the RMS of every held-out residual over the largest |F|
+of the campaign. The paper's per-fold NRMS divides each fold by its own largest |F|, which for a
+fold of free-rolling runs (Fx, Fy ≈ 0) turns a 30 N error into tens of percent; pooled, it is
+what an error means across the tire's range. The champion is chosen on it.
+
+What is measured, all on revolutions never used to fit or calibrate what is measured:
+``coverage["grouped"]`` (each fold's interval calibrated on the other folds),
+``coverage["lodo"]`` (the day's leave-one-day-out estimates, the interval calibrated on the runs of
+the other days), and the share of out-of-domain revolutions on runs held out and on the day held
+out (domains fitted without them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from tirelake.errors import BadInputError
+from tirelake.models.base import ForceEstimator
+from tirelake.models.conformal import ConformalInterval, Coverage, held_out_coverage
+from tirelake.models.dataset import ForceDataset
+from tirelake.models.domain import InputDomain
+from tirelake.models.metrics import nrms
+from tirelake.models.protocols import ProtocolResult, fit_on_all, grouped_kfold, leave_one_day_out
+
+ROLE_PAPER = "paper"
+ROLE_REGISTERED = "registered"
+
+
+@dataclass
+class RegisteredRole:
+    """The registered model of one (force, method), and what it did on runs and days held out."""
+
+    model: ForceEstimator  # fitted on every labelled revolution, with domain_ and interval_
+    results: dict[str, ProtocolResult]  # grouped (and lodo) on the whole-range data
+    coverage: dict[str, Coverage]
+    out_of_domain_share: dict[str, float]
+    reused: tuple[str, ...] = ()  # protocols taken over from the paper's role (same data)
+    frames: dict[str, pl.DataFrame] = field(default_factory=dict, repr=False)
+
+    @property
+    def interval(self) -> ConformalInterval:
+        return self.model.interval_
+
+    @property
+    def domain(self) -> InputDomain:
+        return self.model.domain_
+
+    def summary(self, dataset: ForceDataset, maneuvers: list[str] | None) -> dict[str, Any]:
+        protocols = {}
+        for name, result in self.results.items():
+            protocols[name] = {
+                **result.summary(),
+                "nrms_pooled": pooled_nrms(result),
+                "n_splits_requested": result.n_splits_requested,
+                "note": result.note,
+                "interval": (
+                    self.coverage[name].as_dict() | {"by_maneuver": self._coverage_by_maneuver(name)}
+                    if name in self.coverage
+                    else None
+                ),
+                "out_of_domain_share": self.out_of_domain_share.get(name),
+            }
+        return {
+            "role": "whole operating range: every labelled revolution",
+            "maneuvers": maneuvers or "all",
+            "data_size": len(dataset),
+            "by_maneuver": _counts(dataset),
+            "protocols": protocols,
+            "interval": self.interval.describe(),
+            "domain": self.domain.describe(),
+            "reused_from_paper_role": list(self.reused),
+        }
+
+    def _coverage_by_maneuver(self, name: str) -> dict[str, float]:
+        """Coverage of the held-out intervals per maneuver: one width covers some regimes better."""
+        frame = self.frames.get(name)
+        if frame is None or "maneuver" not in frame.columns:
+            return {}
+        inside = (pl.col("measured_n") >= pl.col("lo_n")) & (pl.col("measured_n") <= pl.col("hi_n"))
+        rows = frame.group_by("maneuver").agg(inside.mean().alias("coverage")).sort("maneuver")
+        return {str(m): float(c) for m, c in rows.iter_rows()}
+
+    def metrics(self) -> dict[str, float]:
+        """Flat ``registered.<protocol>.<name>`` numbers for MLflow."""
+        out: dict[str, float] = {}
+        for name, result in self.results.items():
+            for key, value in result.summary().items():
+                if np.isfinite(value):
+                    out[f"registered.{name}.{key}"] = float(value)
+            out[f"registered.{name}.nrms_pooled"] = pooled_nrms(result)
+            if name in self.coverage:
+                out[f"registered.{name}.interval_coverage"] = self.coverage[name].coverage
+                out[f"registered.{name}.interval_width_mean_n"] = self.coverage[name].width_mean_n
+            if name in self.out_of_domain_share:
+                out[f"registered.{name}.out_of_domain_share"] = self.out_of_domain_share[name]
+        out["registered.interval_half_width_n"] = self.interval.half_width_n
+        out["registered.domain_threshold"] = self.domain.threshold_
+        return out
+
+    def predictions(self) -> pl.DataFrame:
+        """The held-out predictions of both protocols with their interval and domain check."""
+        return pl.concat(list(self.frames.values()), how="vertical_relaxed")
+
+
+def pooled_nrms(result: ProtocolResult) -> float:
+    """NRMS (%) of all held-out revolutions of a protocol together (see the module's docstring)."""
+    measured = np.concatenate([f.measured for f in result.folds])
+    estimated = np.concatenate([f.estimated for f in result.folds])
+    return nrms(measured, estimated)
+
+
+def _counts(dataset: ForceDataset) -> dict[str, int]:
+    if "maneuver" not in dataset.keys.columns:
+        return {}
+    counts = dataset.keys.group_by("maneuver").len().sort("maneuver")
+    return {str(m): int(n) for m, n in counts.iter_rows()}
+
+
+def same_samples(a: ForceDataset, b: ForceDataset) -> bool:
+    """True when two datasets hold the same samples in the same order (their results can be shared)."""
+    return (
+        len(a) == len(b)
+        and a.X.shape == b.X.shape
+        and a.keys.select("run", "revolution").equals(b.keys.select("run", "revolution"))
+    )
+
+
+def train_registered(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    n_splits: int = 10,
+    random_state: int = 0,
+    confidence: float = 0.9,
+    adaptive: bool = False,
+    domain: dict[str, Any] | None = None,
+    reuse: dict[str, ProtocolResult] | None = None,
+) -> RegisteredRole:
+    """Evaluate by runs and day held out, fit on all runs, calibrate the interval and the domain.
+
+    ``reuse``: the paper role's results on the *same* samples (Fz: the paper trains it on every
+    maneuver already); their grouped and lodo folds are taken over instead of refitted.
+    """
+    domain_params = dict(domain or {})
+    results: dict[str, ProtocolResult] = {}
+    reused: list[str] = []
+    for name in ("grouped", "lodo"):
+        if reuse and name in reuse:
+            results[name] = reuse[name]
+            reused.append(name)
+    if "grouped" not in results:
+        results["grouped"] = grouped_kfold(dataset, estimator, n_splits=n_splits, random_state=random_state)
+    if "lodo" not in results and dataset.n_days >= 2:
+        results["lodo"] = leave_one_day_out(dataset, estimator, random_state=random_state)
+
+    grouped = results["grouped"]
+    oof = np.full(len(dataset), np.nan)
+    for fold in grouped.folds:
+        oof[fold.test_index] = fold.estimated
+    if not np.isfinite(oof).all():
+        raise BadInputError(
+            f"campaign {dataset.campaign!r}, {dataset.force}: the grouped folds do not cover every revolution"
+        )
+    y = dataset.y
+    model = fit_on_all(dataset, estimator, random_state=random_state)
+    model.interval_ = ConformalInterval(confidence, adaptive).fit(y, oof)
+    model.domain_ = InputDomain(**domain_params).fit(dataset.X, dataset.groups)
+
+    folds = [f.test_index for f in grouped.folds]
+    coverage = {"grouped": held_out_coverage(y, oof, folds, confidence, adaptive=adaptive)}
+    frames = {"grouped": _frame(dataset, grouped, folds, y, oof, (confidence, adaptive), domain_params)}
+    shares = {"grouped": float(frames["grouped"]["out_of_domain"].mean())}
+    if "lodo" in results:
+        lodo = results["lodo"]
+        day_folds = [np.flatnonzero(dataset.days == dataset.days[f.test_index[0]]) for f in lodo.folds]
+        targets = [(f.measured, f.estimated) for f in lodo.folds]
+        coverage["lodo"] = held_out_coverage(y, oof, day_folds, confidence, targets, adaptive)
+        frames["lodo"] = _frame(dataset, lodo, day_folds, y, oof, (confidence, adaptive), domain_params)
+        shares["lodo"] = float(frames["lodo"]["out_of_domain"].mean())
+    return RegisteredRole(model, results, coverage, shares, tuple(reused), frames)
+
+
+def _frame(
+    dataset: ForceDataset,
+    result: ProtocolResult,
+    calibration_folds: list[np.ndarray],
+    y: np.ndarray,
+    oof: np.ndarray,
+    interval_options: tuple[float, bool],
+    domain_params: dict[str, Any],
+) -> pl.DataFrame:
+    """Each fold's test predictions with the interval and the domain a model without them would give."""
+    frames = []
+    for fold, held in zip(result.folds, calibration_folds, strict=True):
+        rest = np.setdiff1d(np.arange(y.size), held)
+        interval = ConformalInterval(*interval_options).fit(y[rest], oof[rest])
+        lo, hi = interval.bounds(fold.estimated)
+        train = np.union1d(fold.train_index, fold.val_index)
+        check = InputDomain(**domain_params).fit(dataset.X[train], dataset.groups[train])
+        score = check.score(dataset.X[fold.test_index])
+        frames.append(
+            dataset.keys[fold.test_index].with_columns(
+                pl.lit(fold.fold).alias("fold"),
+                pl.Series("measured_n", fold.measured),
+                pl.Series("estimated_n", fold.estimated),
+                pl.Series("lo_n", lo),
+                pl.Series("hi_n", hi),
+                pl.Series("domain_score", score),
+                pl.Series("out_of_domain", score > check.threshold_),
+                pl.lit(f"{ROLE_REGISTERED}/{result.protocol}").alias("protocol"),
+            )
+        )
+    return pl.concat(frames).with_columns((pl.col("estimated_n") - pl.col("measured_n")).alias("residual_n"))
+
+
+__all__ = [
+    "ROLE_PAPER",
+    "ROLE_REGISTERED",
+    "RegisteredRole",
+    "pooled_nrms",
+    "same_samples",
+    "train_registered",
+]
