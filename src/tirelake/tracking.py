@@ -162,23 +162,31 @@ def log_metric_history(run_id: str, histories: Mapping[str, Any]) -> None:
 def set_champion(force: str, session: str, protocol: str) -> tuple[str, str, float] | None:
     """Point ``tire-<force>@champion`` at the session's version with the best ``protocol`` NRMS.
 
-    The NRMS is the registered role's (``registered.<protocol>_nrms``: the whole-range model, pooled
-    over the revolutions held out) where the version has it, else the ``<protocol>_nrms_mean`` tag
-    (a protocol only the paper's role runs, such as ``paper`` or ``kfold``, or a version registered
-    before the two roles). Returns (version, method, nrms) or None when the session has no version
-    of that model yet.
+    Versions that carry the registered role's NRMS (``registered.<protocol>_nrms``: the whole-range
+    model, with its domain check and interval, pooled over the revolutions held out) are compared
+    among themselves only. The same data trained by older code (a version registered before the
+    two roles: the paper's model, no trust) is of the same session but not comparable, and must
+    never win over a model that says how far to trust it. Only when no version has it is the
+    ``<protocol>_nrms_mean`` tag used (a protocol only the paper's role runs, such as ``paper`` or
+    ``kfold``, or a session registered before the two roles). Returns (version, method, nrms) or
+    None when the session has no version of that model yet.
     """
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient()
     name = REGISTERED_MODEL[force]
+    versions = [
+        v
+        for v in client.search_model_versions(f"name = '{name}'")
+        if (v.tags or {}).get(TAG_SESSION) == session
+    ]
+    registered = f"registered.{protocol}_nrms"
+    key = registered if any(registered in (v.tags or {}) for v in versions) else f"{protocol}_nrms_mean"
     best: tuple[float, str, str] | None = None
-    for version in client.search_model_versions(f"name = '{name}'"):
+    for version in versions:
         tags = version.tags or {}
-        if tags.get(TAG_SESSION) != session:
-            continue
         try:
-            score = float(tags.get(f"registered.{protocol}_nrms", tags.get(f"{protocol}_nrms_mean", "nan")))
+            score = float(tags.get(key, "nan"))
         except ValueError:
             continue
         if math.isfinite(score) and (best is None or score < best[0]):

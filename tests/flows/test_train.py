@@ -187,3 +187,42 @@ def test_cli_bad_input_exits_2(tmp_path: Path) -> None:
         check=False,
     )
     assert proc.returncode == 2 and "no revolutions table" in proc.stderr
+
+
+def test_a_champion_that_knows_how_far_to_trust_it_never_loses_to_an_older_model(mlflow_store: str) -> None:
+    """The same data trained by older code (the paper's model, no registered NRMS) is the same
+    session, and its per-fold NRMS is lower: it must not take the alias from a registered model."""
+    from mlflow.tracking import MlflowClient
+
+    from tirelake import tracking
+
+    tracking.setup()
+    client = MlflowClient()
+    client.create_registered_model("tire-fz")
+    session = "campaign:abc"
+
+    def version(tags: dict[str, str]) -> str:
+        mv = client.create_model_version(
+            "tire-fz", source="file:///nowhere", tags={tracking.TAG_SESSION: session, **tags}
+        )
+        return mv.version
+
+    old = version({"method": "nn", "grouped_nrms_mean": "0.620"})  # before the two roles
+    new_nn = version({"method": "nn", "grouped_nrms_mean": "0.620", "registered.grouped_nrms": "0.630"})
+    version({"method": "rf", "grouped_nrms_mean": "0.750", "registered.grouped_nrms": "0.780"})
+    version({"method": "nn", "registered.grouped_nrms": "0.1", tracking.TAG_SESSION: "other:session"})
+    assert tracking.set_champion("Fz", session, "grouped") == (new_nn, "nn", pytest.approx(0.63))
+    assert client.get_model_version_by_alias("tire-fz", "champion").version == new_nn != old
+    # a session of older models only: their paper-role tags still choose
+    client.create_registered_model("tire-fx")
+    first = client.create_model_version(
+        "tire-fx",
+        source="file:///a",
+        tags={tracking.TAG_SESSION: "s", "method": "rf", "grouped_nrms_mean": "3"},
+    )
+    client.create_model_version(
+        "tire-fx",
+        source="file:///b",
+        tags={tracking.TAG_SESSION: "s", "method": "nn", "grouped_nrms_mean": "4"},
+    )
+    assert tracking.set_champion("Fx", "s", "grouped") == (first.version, "rf", 3.0)
