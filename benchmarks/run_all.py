@@ -26,6 +26,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "features": [],
     "train": ["--quick"],
     "online": ["--skip-filters"],
+    "trust": ["--methods", "physics"],  # needs the demo's lake (make demo)
 }
 
 
