@@ -66,8 +66,12 @@ stages:
       - featurize.index_tolerance_counts
       - featurize.speed_jump
       - featurize.speed_neighbours
+      - featurize.self_calibrate
+      - featurize.calibration_clearance_deg
+      - featurize.calibration_offset_prior_g
     outs:
       - data/lake/revolutions
+      - data/lake/sensor_calibration
 
   train:
     matrix:
@@ -95,6 +99,7 @@ stages:
     deps:
       - data/models
       - data/lake/revolutions
+      - data/lake/sensor_calibration
       - src/tirelake/report
     params:
       - report.figure_method

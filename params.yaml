@@ -27,6 +27,11 @@ featurize:
   filter_order: 4          # applied forwards and backwards: effective order 8, zero phase
   window_deg: 35.0         # the window, in total, centred on the patch centre C (A = C-17.5°, E = C+17.5°)
   step_deg: 0.5            # one value per 0.5° of encoder angle: 71 points per axis
+  # the sensor's self-calibration (docs/features.md "Self-calibration"): tilt, leaks, radial gain
+  # and offsets estimated from the out-of-patch signal, the axes corrected before windows are cut
+  self_calibrate: true     # false: windows from the uncorrected axes (the estimates are still recorded)
+  calibration_clearance_deg: 75.0
+  calibration_offset_prior_g: 0.1
   # finding the patch
   search_deg: 20.0
   recentre_deg: 5.0

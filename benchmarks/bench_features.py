@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import timed, write_report
-from tirelake.features.extract import locate_patches, plan_segments
+from tirelake.features.extract import locate_patches, plan_segments, self_calibrate
 from tirelake.features.filters import zero_phase_lowpass
 from tirelake.features.inputs import RunSignals
 from tirelake.features.params import FeatureParams
@@ -135,16 +135,24 @@ def loop_patch(
 def loop_run(signals: RunSignals, params: FeatureParams) -> dict[str, np.ndarray]:
     """The straightforward way: filter everything, then one revolution at a time."""
     fs, cpr = signals.sample_rate_hz, signals.counts_per_rev
-    filtered = [
-        zero_phase_lowpass(x, fs, params.cutoff_hz, params.filter_order)
-        for x in (signals.ax, signals.ay, signals.az)
-    ]
     encoder = signals.encoder
     grid = build_revolution_grid(encoder, signals.index, cpr, params)
     phase = patch_phase(
         signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
         fs, signals.liner_radius_m,
     )  # fmt: skip
+    # the sensor's self-calibration, as the fast path does it (it is not what this compares)
+    _, calibrated = self_calibrate(signals, encoder, grid, phase, params)
+    if calibrated is not signals:
+        signals = calibrated
+        phase = patch_phase(
+            signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
+            fs, signals.liner_radius_m,
+        )  # fmt: skip
+    filtered = [
+        zero_phase_lowpass(x, fs, params.cutoff_hz, params.filter_order)
+        for x in (signals.ax, signals.ay, signals.az)
+    ]
     plan = plan_segments(signals, grid, params)
     n = signals.n_samples
     reach = math.ceil((params.half_window_deg + params.recentre_deg) * plan.samples_per_deg)

@@ -37,6 +37,7 @@ import polars as pl
 
 from benchmarks.common import write_report
 from benchmarks.truth import load_run, match_truth, truth_revolutions
+from tirelake.features.params import FeatureParams
 from tirelake.features.step import featurize_run
 from tirelake.rig.campaign import TireSpec
 from tirelake.rig.schedule import PRESETS, build_plan
@@ -117,10 +118,10 @@ def simulate_case(
     return folder / "campaign", folder / "truth"
 
 
-def evaluate_run(campaign: Path, truth: Path, run: str) -> pl.DataFrame:
+def evaluate_run(campaign: Path, truth: Path, run: str, params: FeatureParams | None = None) -> pl.DataFrame:
     """One run featurized and matched to its true passages (one row per revolution found)."""
     signals, forces, info = load_run(campaign, truth, run)
-    frame = featurize_run(signals, forces, info).frame
+    frame = featurize_run(signals, forces, info, params).frame
     matched = match_truth(frame, truth_revolutions(truth, run), signals.sample_rate_hz)
     wrap = lambda e: (e + 180.0) % 360.0 - 180.0  # noqa: E731 — angles near the index wrap
     return matched.with_columns(

@@ -31,6 +31,7 @@ from benchmarks.bench_patch_variants import (
 from benchmarks.truth import load_run
 
 from tirelake.features.extract import locate_patches
+from tirelake.features.params import FeatureParams
 from tirelake.features.step import featurize_run
 from tirelake.online.config import StreamConfig
 from tirelake.online.estimator import Calibration, StreamingEstimator
@@ -70,13 +71,18 @@ def test_compounded_variants_never_pass_a_wrong_centre(results, name: str) -> No
 
 
 def test_the_variants_change_what_the_old_detector_relied_on(campaigns) -> None:
-    """The family is not one shape: the sign at B flips when the sensor is reversed, and where the
-    patch sits against the index moves (mid-revolution, or straddling the index)."""
+    """The family is not one shape: the sign at B flips when the sensor is reversed (and the
+    self-calibration turns it back), and where the patch sits against the index moves
+    (mid-revolution, or straddling the index)."""
     by_case = {}
     for name in ("standard", "reversed", "near-index"):
         campaign, truth = campaigns[name]
         by_case[name] = evaluate_run(campaign, truth, "d1_fr_v060_step").filter(pl.col("usable"))
-    assert (by_case["standard"]["ax_b_g"] > 0).all() and (by_case["reversed"]["ax_b_g"] < 0).all()
+    campaign, truth = campaigns["reversed"]
+    as_read = evaluate_run(campaign, truth, "d1_fr_v060_step", FeatureParams(self_calibrate=False))
+    as_read = as_read.filter(pl.col("usable"))
+    assert (as_read["ax_b_g"] < 0).all() and (by_case["standard"]["ax_b_g"] > 0).all()
+    assert (by_case["reversed"]["ax_b_g"] > 0).all()  # corrected: x along the rolling direction again
     centres = by_case["near-index"]["true_encoder_center_deg"].to_numpy()
     assert ((centres > 340) | (centres < 20)).all()
     assert (np.abs(by_case["standard"]["true_encoder_center_deg"].to_numpy() - 180) < 20).all()

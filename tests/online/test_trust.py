@@ -12,6 +12,7 @@ the calibration in tests/models.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import polars as pl
@@ -155,13 +156,17 @@ def test_windows_unlike_training_are_out_of_domain_and_still_estimated(
     # through the stream: the same run with a 30 g offset on ay's raw samples
     clean = [e for e in streamer(stream_config, run, [1000], predict)[0] if e.usable]
     shifted = type(run)(run.run, run.tdms, run.dat, _offset_ay(run.signals, 30.0), run.info)
-    estimates, _ = streamer(stream_config, shifted, [1000], predict)
+    estimates, stats = streamer(stream_config, shifted, [1000], predict)
     usable = [e for e in estimates if e.usable]
     assert len(usable) >= len(clean) - 2  # out of domain is not a flag: the revolutions stay usable
     assert np.mean([e.trust["Fy"].out_of_domain for e in usable]) >= 0.9
     assert all(math.isfinite(e.forces["Fy"]) for e in usable)  # and are estimated
-    fz = {e.revolution: e.trust["Fz"].domain_score for e in clean}
-    for e in usable:  # the models that do not read ay do not see it
+    # a 30 g offset is no sensor's: the self-calibration refuses it and leaves the axes as read
+    assert any("axes left uncorrected" in note for note in stats.stats.notes)
+    as_read = replace(stream_config, features=replace(stream_config.features, self_calibrate=False))
+    clean_as_read = [e for e in streamer(as_read, run, [1000], predict)[0] if e.usable]
+    fz = {e.revolution: e.trust["Fz"].domain_score for e in clean_as_read}
+    for e in usable:  # the models that do not read ay do not see it (against the same run as read)
         if e.revolution in fz:
             assert e.trust["Fz"].domain_score == pytest.approx(fz[e.revolution], rel=1e-6)
     assert all(e.out_of_domain == any(t.out_of_domain for t in e.trust.values()) for e in usable)

@@ -147,6 +147,8 @@ def print_summary(console: Console, summary: FeaturizeSummary, quiet: bool = Fal
     console.print(table)
     for r in summary.doubtful():
         console.print(f"doubtful patch, not used: {r.day}/{r.run}: {r.patch_doubt}")
+    for line in summary.installation_lines():
+        console.print(line, markup=False, highlight=False)
     failed = [r for r in summary.results if r.action == "failed"]
     for r in failed:
         console.print(f"failed: {r.day}/{r.run}: {r.reason}")

@@ -3,8 +3,10 @@
 Nothing here loops over revolutions in Python. The shape of the computation:
 
 1. revolutions from the index and counts (``revolutions.build_revolution_grid``);
-2. the run's patch phase from synchronous averages of ax and az (``patch.patch_phase``), hence
-   the sample of every passage of the patch centre (one ``searchsorted`` over the counts);
+2. the run's patch phase from synchronous averages of ax and az (``patch.patch_phase``); from
+   it, the sensor's self-calibration on the out-of-patch samples (``calibration``): the three
+   axes are turned into the liner's frame, and the phase is measured again on them; hence the
+   sample of every passage of the patch centre (one ``searchsorted`` over the counts);
 3. one fixed-length segment per passage, long enough for the B/D search and the window plus the
    low-pass's margin on both sides, gathered for each axis into a (passages, length) array —
    only about a third of the recording at 30 km/h is ever filtered;
@@ -23,12 +25,14 @@ interpolation, the synchronous average) are compiled with numba (``features.kern
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from tirelake.errors import TirelakeError
+from tirelake.features.calibration import SensorCalibration, estimate_calibration
 from tirelake.features.encoder import fit_lines
 from tirelake.features.filters import kernel_reach, lowpass_segments, segment_length
 from tirelake.features.inputs import RunSignals
@@ -99,6 +103,8 @@ class Patches:
     phase: PatchPhase | None = None
     plan: SegmentPlan | None = None
     run_problem: str = ""  # why the run's patch as a whole is not trusted (empty: it is)
+    calibration: SensorCalibration | None = None  # the sensor's installation (None: no phase to measure it)
+    corrected: bool = False  # the windows are read from the calibrated axes
 
     @property
     def size(self) -> int:
@@ -109,13 +115,19 @@ class Patches:
         return self.problem == 0
 
 
-def _empty(n_points: int, grid: RevolutionGrid | None, phase: PatchPhase | None) -> Patches:
+def _empty(
+    n_points: int,
+    grid: RevolutionGrid | None,
+    phase: PatchPhase | None,
+    calibration: SensorCalibration | None = None,
+    corrected: bool = False,
+) -> Patches:
     f = np.zeros(0)
     return Patches(
         np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0, bool),
         np.zeros(0, np.uint8), np.zeros(0, np.uint8), np.zeros(0, np.uint8), f,
         np.zeros(0, np.uint8), f, f, f, f, f, f, f, f, f, f, f, np.zeros((3, 0, n_points), np.float32),
-        grid, phase, None, _phase_problem(phase),
+        grid, phase, None, _phase_problem(phase), calibration, corrected,
     )  # fmt: skip
 
 
@@ -253,6 +265,13 @@ def locate_patches(
         signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
         signals.sample_rate_hz, signals.liner_radius_m,
     )  # fmt: skip
+    calibration, signals = self_calibrate(signals, encoder, grid, phase, params)
+    corrected = calibration is not None and params.self_calibrate and calibration.trusted
+    if corrected:  # the patch again, on the axes in the liner's frame
+        phase = patch_phase(
+            signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
+            signals.sample_rate_hz, signals.liner_radius_m,
+        )  # fmt: skip
     plan = plan_segments(signals, grid, params)
     targets = passage_counts(phase, float(encoder[0]), float(encoder[-1]), cpr)
     # whole counts: searchsorted would otherwise convert the whole encoder channel to float
@@ -262,7 +281,7 @@ def locate_patches(
     centres, targets = centres[keep], targets[keep]
     p = centres.size
     if p == 0:
-        return _empty(n_points, grid, phase)
+        return _empty(n_points, grid, phase, calibration, corrected)
     length = plan.length
     starts = centres - plan.half
     at_edge = (starts < 0) | (starts + length > n)
@@ -350,6 +369,8 @@ def locate_patches(
     whole = grid.complete(revolution)
     doubt = np.where(found & disagree, DISAGREE, 0).astype(np.uint8)
     run_problem = _run_problem(phase, whole & ~at_edge, problem, disagree, gap_deg, params)
+    if not run_problem and params.self_calibrate and calibration is not None and not calibration.trusted:
+        run_problem = f"the sensor's self-calibration failed (axes left uncorrected): {calibration.problem}"
     if run_problem:
         doubt[found] |= RUN_DOUBTFUL
     omega = lines.rate * (signals.sample_rate_hz * 2.0 * math.pi / cpr)
@@ -381,7 +402,43 @@ def locate_patches(
         phase=phase,
         plan=plan,
         run_problem=run_problem,
+        calibration=calibration,
+        corrected=corrected,
     )
 
 
-__all__ = ["FeatureError", "Patches", "SegmentPlan", "locate_patches", "plan_segments"]
+def self_calibrate(
+    signals: RunSignals, encoder: np.ndarray, grid: RevolutionGrid, phase: PatchPhase, params: FeatureParams
+) -> tuple[SensorCalibration | None, RunSignals]:
+    """The run's sensor calibration, and its signals in the liner's frame (unchanged when not applied).
+
+    None without a patch phase: "out of patch" needs to know where the patch is.
+    """
+    if not phase.found:
+        return None, signals
+    cpr = int(signals.counts_per_rev)
+    rates = grid.rates()
+    revolution = grid.revolution_of(encoder)
+    if rates.size:
+        inside = (revolution >= 0) & (revolution < rates.size)
+        rate = np.where(inside, rates[np.clip(revolution, 0, rates.size - 1)], grid.rate)
+    else:
+        rate = np.full(encoder.shape[0], grid.rate)
+    omega = rate * (signals.sample_rate_hz * 2.0 * math.pi / cpr)
+    # the samples' quality bits belong to what the sensor read (a rail, a dropout's zeros): taken
+    # before the correction, which moves those values
+    quality = signals.quality
+    if quality is None:
+        quality = sample_quality(signals.ax, signals.ay, signals.az, signals.range_g)
+    bad = np.asarray(quality) != 0
+    calibration = estimate_calibration(
+        signals.ax, signals.ay, signals.az, encoder, cpr, phase.centre_counts, omega,
+        signals.liner_radius_m, bad, phase.polarity, params.calibration(),
+    )  # fmt: skip
+    if not (params.self_calibrate and calibration.trusted):
+        return calibration, signals
+    ax, ay, az = calibration.correct(signals.ax, signals.ay, signals.az)
+    return calibration, dataclasses.replace(signals, ax=ax, ay=ay, az=az, quality=quality)
+
+
+__all__ = ["FeatureError", "Patches", "SegmentPlan", "locate_patches", "plan_segments", "self_calibrate"]

@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 
 from tirelake.errors import BadInputError
+from tirelake.features.calibration import CalibrationParams
 
 # Bumped whenever the same lake and the same knobs would give a different revolutions table.
-FEATURES_VERSION = "2"
+FEATURES_VERSION = "3"
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,11 @@ class FeatureParams:
     radial_level_tolerance: float = 0.25  # the out-of-patch radial level may be this far off ω²r
     filter_tolerance: float = 5e-5  # segment margin: the filter's impulse-response tail below this share
     flag_reach: float = 0.01  # samples this close (impulse-response tail share) to A–E count for flags
+
+    # --- the sensor's self-calibration (features.calibration) ---------------------------------
+    self_calibrate: bool = True  # correct the axes for the run's own tilt, leaks, gain, offsets
+    calibration_clearance_deg: float = 75.0  # out-of-patch samples: this far or more from C
+    calibration_offset_prior_g: float = 0.1  # the datasheets' zero-g offset (physics.md §5)
 
     # --- irregular revolutions ----------------------------------------------------------------
     index_tolerance_counts: float = 2.0  # + 2 × counts per sample: slack of an index pulse's count
@@ -83,6 +89,10 @@ class FeatureParams:
             problems.append("speed_neighbours must be an odd number of at least 3")
         if not 0 < self.filter_tolerance < 1 or not 0 < self.flag_reach < 1:
             problems.append("filter_tolerance and flag_reach must lie in (0, 1)")
+        if not 0 < self.calibration_clearance_deg < 180:
+            problems.append("calibration_clearance_deg must lie in (0, 180)")
+        if not self.calibration_offset_prior_g > 0:
+            problems.append("calibration_offset_prior_g must be positive")
         if problems:
             raise BadInputError("params.yaml: featurize: " + "; ".join(problems))
 
@@ -99,6 +109,13 @@ class FeatureParams:
         """The window's angles from C, A first: -17.5, -17.0, …, +17.5 for the paper (float64)."""
         n = self.n_points
         return (np.arange(n) - (n - 1) / 2.0) * self.step_deg
+
+    def calibration(self) -> CalibrationParams:
+        return CalibrationParams(
+            enabled=self.self_calibrate,
+            clearance_deg=self.calibration_clearance_deg,
+            offset_prior_g=self.calibration_offset_prior_g,
+        )
 
     def fingerprint(self) -> str:
         doc = {k: v for k, v in dataclasses.asdict(self).items() if k != "workers"}
@@ -119,6 +136,13 @@ class FeatureParams:
                     f"params.yaml: featurize.{key} is not a setting of featurize (known: {', '.join(fields)})"
                 )
             kind = type(fields[key].default)
+            if kind is bool:
+                if not isinstance(value, bool):
+                    raise BadInputError(
+                        f"params.yaml: featurize.{key} must be true or false (found {value!r})"
+                    )
+                kwargs[key] = value
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise BadInputError(f"params.yaml: featurize.{key} must be a number (found {value!r})")
             if kind is int and float(value) != int(value):

@@ -18,7 +18,9 @@ import polars as pl
 
 from tirelake.features.extract import FeatureError, Patches, locate_patches
 from tirelake.features.inputs import RunForces, RunInfo, RunSignals
+from tirelake.features.installation import calibration_row
 from tirelake.features.labels import interval_means, load_setpoint
+from tirelake.features.medians import nan_median
 from tirelake.features.params import FeatureParams
 from tirelake.features.patch import doubt_names, problem_names
 from tirelake.features.revolutions import irregular_names
@@ -47,6 +49,7 @@ class RunFeatures:
     seconds: float = 0.0
     daq_samples: int = 0
     run_problem: str = ""  # why the run's patch as a whole is not trusted (empty: it is)
+    calibration: dict[str, object] = field(default_factory=dict)  # its sensor_calibration row
 
     @property
     def revolutions(self) -> int:
@@ -188,6 +191,7 @@ def featurize_run(
         for value, count in zip(values, counts, strict=True):
             for name in namer(int(value)):
                 reasons[name] += int(count)
+    centre = patches.c_deg[np.isfinite(patches.c_deg)]
     return RunFeatures(
         frame,
         flag_counts,
@@ -195,6 +199,9 @@ def featurize_run(
         time.perf_counter() - started,
         signals.n_samples,
         patches.run_problem,
+        calibration_row(
+            patches.calibration, patches.corrected, nan_median(centre) if centre.size else math.nan, math.nan
+        ),
     )
 
 

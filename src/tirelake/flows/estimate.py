@@ -34,7 +34,9 @@ from prefect.cache_policies import NO_CACHE
 
 from tirelake.config import load_params, project_root
 from tirelake.errors import BadInputError
-from tirelake.features.inputs import FORCE_CHANNELS, RunForces
+from tirelake.features.calibration import SensorCalibration
+from tirelake.features.extract import FeatureError, locate_patches
+from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunSignals
 from tirelake.features.params import FeatureParams
 from tirelake.models.dataset import FORCES
 from tirelake.online.config import StreamConfig
@@ -206,6 +208,22 @@ def aligned_forces(
     return RunForces(t_s, channels)
 
 
+def installation_of(daq, config: StreamConfig) -> SensorCalibration | None:
+    """The recording's sensor calibration over all of it (None where it fails or is switched off)."""
+    if not config.features.self_calibrate:
+        return None
+    signals = RunSignals(
+        ax=daq.ax, ay=daq.ay, az=daq.az, encoder=daq.encoder, index=daq.index,
+        sample_rate_hz=config.sample_rate_hz, counts_per_rev=config.counts_per_rev,
+        range_g=config.range_g, liner_radius_m=config.liner_radius_m,
+    )  # fmt: skip
+    try:
+        patches = locate_patches(signals, config.features)
+    except FeatureError:
+        return None
+    return patches.calibration if patches.corrected else None
+
+
 def stream_recording(
     daq,
     config: StreamConfig,
@@ -213,10 +231,18 @@ def stream_recording(
     chunk_samples: int = DEFAULT_CHUNK,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[RevolutionEstimate], StreamStats]:
-    """Feed a whole recording through the streaming estimator, ``chunk_samples`` at a time."""
+    """Feed a whole recording through the streaming estimator, ``chunk_samples`` at a time.
+
+    The sensor's installation is calibrated first over the whole recording, as featurize does for
+    the runs the models learnt from (``features.calibration``): a vehicle carries its installation's
+    calibration from a calibration run, and a warm-up's few turns at one slip angle or torque give
+    a biased one (the lateral far field is not zero in cornering).
+    """
     if chunk_samples < 1:
         raise BadInputError(f"--chunk must be at least 1 sample (found {chunk_samples})")
-    estimator = StreamingEstimator(config, models.predictor() if models is not None else None)
+    estimator = StreamingEstimator(
+        config, models.predictor() if models is not None else None, sensor=installation_of(daq, config)
+    )
     out: list[RevolutionEstimate] = []
     n = daq.n_samples
     for start in range(0, n, chunk_samples):

@@ -27,6 +27,7 @@ import contextlib
 import datetime as dt
 import hashlib
 import json
+import math
 import os
 import time
 from collections import Counter
@@ -37,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import polars as pl
+import pyarrow as pa
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 from prefect.cache_policies import NO_CACHE
@@ -46,8 +48,10 @@ from prefect.utilities.annotations import unmapped
 
 from tirelake.config import load_params, project_root
 from tirelake.errors import BadInputError, TirelakeError
+from tirelake.features import installation
 from tirelake.features.extract import FeatureError
 from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunInfo, RunSignals
+from tirelake.features.installation import TABLE as CALIBRATION_TABLE
 from tirelake.features.params import FEATURES_VERSION, FeatureParams
 from tirelake.features.step import featurize_run
 from tirelake.features.table import FLAG_COLUMNS, FLAG_MEANING, TABLE, register_revolutions, to_arrow
@@ -134,6 +138,29 @@ class FeaturizeSummary:
     lake: Lake
     results: list[RunResult]
     seconds: float = 0.0
+    installations: pl.DataFrame | None = None  # the campaign's sensor_calibration rows, time order
+
+    def installation_lines(self) -> list[str]:
+        """What the sensor's installation did over the campaign, one line per change, drift or failure."""
+        frame = self.installations
+        if frame is None or frame.height == 0:
+            return []
+        corrected = int(frame["corrected"].sum())
+        n = int(frame["installation"].max() or 0)
+        lines = [
+            f"sensor self-calibration: {corrected} of {frame.height} runs corrected; "
+            f"{n} installation{'s' if n != 1 else ''} found"
+        ]
+        for row in frame.iter_rows(named=True):
+            where = f"  {row['day']} {row['run']}"
+            if row["installation_change"]:
+                change = row["installation_change"]
+                lines.append(f"{where}: installation {row['installation']} starts: {change}")
+            if row["drift"]:
+                lines.append(f"{where}: {row['drift']}")
+            if row["problem"]:
+                lines.append(f"{where}: calibration not applied: {row['problem']}")
+        return lines
 
     def flag_counts(self) -> dict[str, int]:
         """Revolutions per flag, over the runs whose partition is in the lake now (skipped ones included)."""
@@ -208,6 +235,7 @@ class FeaturizeSummary:
                 {"day": r.day.isoformat(), "run": r.run, "why": r.patch_doubt} for r in self.doubtful()
             ],
             "seconds": self.seconds,
+            "installations": self.installation_lines(),
         }
 
 
@@ -295,11 +323,52 @@ def load_run(lake: Lake, job: RunJob) -> tuple[RunSignals, RunForces | None, Run
 
 
 def _stored_key(lake: Lake, job: RunJob) -> str | None:
-    metadata = store.read_part_metadata(lake, TABLE, job.keys)
-    if metadata is None:
-        return None
-    value = metadata.get(INPUT_KEY)
-    return value.decode() if value else None
+    """The input key both of the run's parts (revolutions, sensor_calibration) were written with."""
+    keys = set()
+    for table in (TABLE, CALIBRATION_TABLE):
+        metadata = store.read_part_metadata(lake, table, job.keys)
+        value = metadata.get(INPUT_KEY) if metadata is not None else None
+        keys.add(value.decode() if value else None)
+    return keys.pop() if len(keys) == 1 else None
+
+
+def _start_time_s(job: RunJob) -> float:
+    """The run's first DAQ sample in seconds after midnight (orders a day's runs; NaN if unknown)."""
+    text = job.row.get("daq_start_time")
+    try:
+        moment = dt.datetime.fromisoformat(str(text).replace("Z", "+00:00"))
+    except ValueError:
+        return math.nan
+    return moment.hour * 3600.0 + moment.minute * 60.0 + moment.second + moment.microsecond * 1e-6
+
+
+def _write_calibration(lake: Lake, job: RunJob, row: dict[str, Any], key: str) -> None:
+    row = {**row, "start_time_s": _start_time_s(job)}
+    table = pa.Table.from_pylist([row], schema=installation.SPEC.schema)
+    table = table.replace_schema_metadata({INPUT_KEY: key.encode()})
+    store.write_part(lake, CALIBRATION_TABLE, job.keys, table)
+
+
+def update_installations(lake: Lake, campaign: str) -> pl.DataFrame:
+    """Assign the campaign's runs to installations and rewrite the rows whose assignment changed.
+
+    Campaign-wide, so it runs after every run is featurized; returns the campaign's rows in time order.
+    """
+    frame = scan_table(lake, CALIBRATION_TABLE, campaign=campaign).collect()
+    if frame.height == 0:
+        return frame
+    assigned = installation.installations_frame(frame)
+    columns = ("installation", "installation_change", "drift")
+    before = {(r["day"], r["run"]): tuple(r[c] for c in columns) for r in frame.iter_rows(named=True)}
+    for row in assigned.iter_rows(named=True):
+        keys = {"campaign": campaign, "day": row["day"], "run": row["run"]}
+        if before[(row["day"], row["run"])] == tuple(row[c] for c in columns):
+            continue
+        metadata = store.read_part_metadata(lake, CALIBRATION_TABLE, keys) or {}
+        body = {k: v for k, v in row.items() if k not in ("campaign", "day", "run")}
+        table = pa.Table.from_pylist([body], schema=installation.SPEC.schema)
+        store.write_part(lake, CALIBRATION_TABLE, keys, table.replace_schema_metadata(metadata))
+    return assigned
 
 
 def _stored_counts(lake: Lake, job: RunJob) -> RunResult:
@@ -340,6 +409,7 @@ def featurize_lake_run(lake: Lake, job: RunJob, params: FeatureParams, force: bo
         table = to_arrow(features.frame)
         table = table.replace_schema_metadata({INPUT_KEY: key.encode()})
         store.write_part(lake, TABLE, job.keys, table)
+        _write_calibration(lake, job, features.calibration, key)
     except TirelakeError as exc:
         return RunResult(
             job.day, job.run, ACTION_FAILED, reason=str(exc), seconds=time.perf_counter() - started
@@ -364,6 +434,9 @@ def remove_stale(lake: Lake, campaign: str, jobs: list[RunJob]) -> list[RunResul
     for keys in store.list_partitions(lake, TABLE, campaign):
         if (keys["day"], keys["run"]) not in wanted and store.remove_part(lake, TABLE, keys):
             removed.append(RunResult(dt.date.fromisoformat(keys["day"]), keys["run"], ACTION_REMOVED))
+    for keys in store.list_partitions(lake, CALIBRATION_TABLE, campaign):
+        if (keys["day"], keys["run"]) not in wanted:
+            store.remove_part(lake, CALIBRATION_TABLE, keys)
     return removed
 
 
@@ -423,6 +496,7 @@ def featurize_campaign(
     """Every committed run of one campaign into the ``revolutions`` table (threads: one per core)."""
     started = time.perf_counter()
     register_revolutions(params.n_points)
+    installation.register()
     store.check_writable(lake)
     jobs = plan_runs(lake, campaign)
     remove_dead_temp_files(lake, campaign)
@@ -439,7 +513,8 @@ def featurize_campaign(
                 on_result(results[-1], len(results), len(jobs))
     results += remove_stale(lake, campaign, jobs)
     results.sort(key=lambda r: (r.day, r.run))
-    return FeaturizeSummary(campaign, lake, results, time.perf_counter() - started)
+    installations = update_installations(lake, campaign)
+    return FeaturizeSummary(campaign, lake, results, time.perf_counter() - started, installations)
 
 
 # ------------------------------------------------------------------------------------- Prefect
@@ -462,6 +537,7 @@ def build_features(lake: str | None = None, campaign: str | None = None) -> dict
     logger = get_run_logger()
     lake_dir, params = resolve_defaults(lake)
     register_revolutions(params.n_points)
+    installation.register()
     campaigns = [campaign] if campaign else lake_campaigns(lake_dir)
     if not campaigns:
         raise BadInputError(f"the lake {lake_dir} holds no campaign: run the ingest first")
@@ -475,8 +551,11 @@ def build_features(lake: str | None = None, campaign: str | None = None) -> dict
         results = [future.result() for future in prefect_as_completed(futures)]
         results += remove_stale(lake_dir, name, jobs)
         results.sort(key=lambda r: (r.day, r.run))
-        summary = FeaturizeSummary(name, lake_dir, results, time.perf_counter() - started)
+        installations = update_installations(lake_dir, name)
+        summary = FeaturizeSummary(name, lake_dir, results, time.perf_counter() - started, installations)
         logger.info(summary.headline())
+        for line in summary.installation_lines():
+            logger.info(line)
         for r in results:
             if r.action == ACTION_FAILED:
                 logger.warning("%s/%s: %s", r.day, r.run, r.reason)

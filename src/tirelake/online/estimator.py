@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tirelake.features.calibration import SensorCalibration, estimate_calibration
 from tirelake.features.extract import Patches
 from tirelake.features.patch import RUN_DOUBTFUL, PatchPhase, doubt_names, patch_phase, problem_names
 from tirelake.features.quality import sample_quality
@@ -78,6 +79,7 @@ class Calibration:
 
     phase: PatchPhase
     rate: float | None = None  # counts per sample the segments are sized for (None: the warm-up's)
+    sensor: SensorCalibration | None = None  # the axes' correction (None: the stream's own, or none)
 
     @classmethod
     def from_patches(cls, patches: Patches, counts_per_rev: int) -> Calibration:
@@ -87,7 +89,7 @@ class Calibration:
         rate = None
         if patches.plan is not None:
             rate = counts_per_rev / 360.0 / (SPEED_MARGIN * patches.plan.samples_per_deg)
-        return cls(patches.phase, rate)
+        return cls(patches.phase, rate, patches.calibration if patches.corrected else None)
 
 
 @dataclass
@@ -126,11 +128,17 @@ class StreamingEstimator:
     """
 
     def __init__(
-        self, config: StreamConfig, predict: Predictor | None = None, calibration: Calibration | None = None
+        self,
+        config: StreamConfig,
+        predict: Predictor | None = None,
+        calibration: Calibration | None = None,
+        sensor: SensorCalibration | None = None,
     ):
         self.config = config
         self.predict = predict
         self._given = calibration if calibration is not None and calibration.phase.found else None
+        # the installation's sensor calibration, if known (else the calibration's, else the warm-up's)
+        self._given_sensor = sensor or (calibration.sensor if calibration is not None else None)
         self.stats = StreamStats()
         causal = config.filter == "causal"
         self._history = int(config.warmup_revs * config.max_revolution_s * config.sample_rate_hz) + 1
@@ -158,6 +166,7 @@ class StreamingEstimator:
         self._failures = 0  # passages in a row without a patch
         self._trigger_start, self._trigger_scan = -1, 0
         self._ended = False
+        self._sensor: SensorCalibration | None = None  # once known, every sample is corrected with it
 
     # ------------------------------------------------------------------------ public API
     def feed(
@@ -188,7 +197,9 @@ class StreamingEstimator:
             axes = chunk[AXES_BLOCK]
         self.stats.chunks += 1
         self.stats.samples += n
-        self._suspects.scan(axes, first)
+        self._suspects.scan(axes, first)  # on what the sensor read, before any correction
+        if self._sensor is not None:
+            self._correct(first, first + n)
         out: list[RevolutionEstimate] = []
         self._advance(out)
         self._trim()
@@ -327,9 +338,17 @@ class StreamingEstimator:
         return True
 
     def _calibrate_phase(self, reached: int) -> None:
-        """The patch phase from a synchronous average over the warm-up turns (batch: ``patch_phase``)."""
+        """The patch phase from a synchronous average over the warm-up turns (batch: ``patch_phase``).
+
+        The first time, the sensor's installation too (batch: ``features.calibration``): the mount's
+        given one, or the warm-up's own; from then on every sample is read in the liner's frame,
+        as the batch pipeline reads the run the models were trained on.
+        """
         start = self._warmup_from
         phase, rate = self._phase_over(start, reached)
+        found = self._sensor is None and phase is not None and phase.found
+        if found and self._calibrate_sensor(phase, rate, start, reached):  # type: ignore[arg-type]
+            phase, rate = self._phase_over(start, reached)
         if self._given is not None and phase is not None:  # the mount's earlier calibration
             phase = self._given.phase
             rate = self._given.rate or rate
@@ -341,6 +360,40 @@ class StreamingEstimator:
             return
         self.stats.calibrations += 1
         self._adopt(phase, rate, start)
+
+    def _calibrate_sensor(self, phase: PatchPhase, rate: float, start: int, stop: int) -> bool:
+        """Adopt the given or the warm-up's sensor calibration; True if the buffer was corrected."""
+        cfg = self.config
+        sensor = self._given_sensor
+        if sensor is None and cfg.features.self_calibrate:
+            lo = max(start, self._buf.base)
+            axes = self._buf.view(AXES_BLOCK, lo, stop)
+            enc = self._buf.view("encoder", lo, stop)
+            quality = sample_quality(axes[0], axes[1], axes[2], cfg.range_g)
+            omega = np.full(enc.shape[0], rate * cfg.sample_rate_hz * 2.0 * math.pi / cfg.counts_per_rev)
+            found = estimate_calibration(
+                axes[0], axes[1], axes[2], enc, cfg.counts_per_rev, phase.centre_counts, omega,
+                cfg.liner_radius_m, quality != 0, phase.polarity, cfg.features.calibration(),
+            )  # fmt: skip
+            if found.trusted:
+                sensor = found
+            else:
+                self.stats.notes.append(f"samples {lo}-{stop}: axes left uncorrected ({found.problem})")
+        if sensor is None:
+            return False
+        self._sensor = sensor
+        self._correct(self._buf.base, self._buf.end)
+        return True
+
+    def _correct(self, start: int, stop: int) -> None:
+        """Samples ``start … stop − 1`` of the buffer, in place, in the liner's frame."""
+        assert self._sensor is not None
+        inverse = np.linalg.inv(self._sensor.matrix).astype(np.float32)
+        offset = self._sensor.offset_g.astype(np.float32)[:, None]
+        blocks = [AXES_BLOCK] + ([FILTERED_BLOCK] if self._causal is not None else [])
+        for block in blocks:  # the causal filter has unit gain at 0 Hz: the offset passes it unchanged
+            values = self._buf.view(block, start, stop)
+            values[...] = inverse @ (values - offset)
 
     def _phase_over(self, start: int, stop: int) -> tuple[PatchPhase | None, float]:
         """The patch phase over samples ``start … stop − 1``, and the speed to size segments for.

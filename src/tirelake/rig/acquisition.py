@@ -283,6 +283,28 @@ def _sensor_transfer(mount: SensorMount, run_state: RunSensorState, p: SensorCha
     return matrix
 
 
+def installation_truth(mount: SensorMount, run_state: RunSensorState, p: SensorChainParams) -> dict[str, Any]:
+    """What the self-calibration should find: the run's static transfer ``reading = matrix · true``.
+
+    ``matrix`` is row-major (x, y, z = circumferential, lateral, radial); the apparent tilt and
+    the leaks are defined from it as ``features.calibration`` defines its estimates (tilt: the
+    radial column's angle off z, mount tilt and chip cross-axis together; leak of j into i:
+    ``matrix[i, j] / matrix[j, j]``).
+    """
+    m = _sensor_transfer(mount, run_state, p)
+    c = m[:, 2]
+    return {
+        "sensor_matrix": [float(v) for v in m.reshape(-1)],
+        "mount_tilt_deg": mount.tilt_deg,
+        "mount_yaw_deg": mount.yaw_deg,
+        "apparent_tilt_deg": math.degrees(math.atan2(math.hypot(c[0], c[1]), abs(c[2]))),
+        "leak_radial_to_lateral": float(m[1, 2] / m[2, 2]),
+        "leak_radial_to_circumferential": float(m[0, 2] / m[2, 2]),
+        "leak_circumferential_to_lateral": float(m[1, 0] / m[0, 0]),
+        "gain_radial": float(np.linalg.norm(c)),
+    }
+
+
 def add_mems_noise(
     x: np.ndarray, sample_rate_hz: float, rng: np.random.Generator, p: SensorChainParams
 ) -> None:

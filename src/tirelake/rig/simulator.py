@@ -47,7 +47,7 @@ from tirelake.rig.variants import apply_variants
 SIMULATOR_VERSION = "1"
 G = 9.80665
 # Random streams: one namespace per kind of draw, so adding a draw of one kind never shifts another.
-_STREAM_RUN, _STREAM_DAY, _STREAM_CHIP, _STREAM_TIRE = 1, 2, 3, 4
+_STREAM_RUN, _STREAM_DAY, _STREAM_CHIP, _STREAM_TIRE, _STREAM_REGLUE = 1, 2, 3, 4, 5
 
 
 @dataclass(frozen=True)
@@ -192,16 +192,9 @@ def simulate_run(
     tau = tau_ext[before : before + n]
 
     ax, ay, az, edges = _liner_signals(state, tire, cfg, fs, dt_s, rng)
+    run_sensor = acquisition.draw_run_sensor(rng, cfg.sensor, chip_cross_axis)
     chain_ax, chain_ay, chain_az, report = acquisition.sensor_chain(
-        ax,
-        ay,
-        az,
-        fs,
-        spec.sensor_range_g,
-        mount,
-        acquisition.draw_run_sensor(rng, cfg.sensor, chip_cross_axis),
-        rng,
-        cfg.sensor,
+        ax, ay, az, fs, spec.sensor_range_g, mount, run_sensor, rng, cfg.sensor
     )
     encoder, index = acquisition.encoder_channels(
         state["theta_rim"], spec.encoder_counts_per_rev, rng, cfg.encoder
@@ -242,6 +235,7 @@ def simulate_run(
         "daq_drift_ppm": clocks.daq_drift * 1e6,
         "ft_drift_ppm": clocks.ft_drift * 1e6,
         "encoder_zero_offset_deg": math.degrees(mount.encoder_zero_offset_rad),
+        **acquisition.installation_truth(mount, run_sensor, cfg.sensor),
         "daq_samples": n,
         "flattrac_samples": n_ft,
         "dropout_samples": int(report.dropout_samples),
@@ -565,13 +559,16 @@ def simulate(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
     variants: Sequence[str] = (),
+    reglue: Sequence[str] = (),
 ) -> SimulationResult:
     """Write a complete campaign folder (and optionally its ground truth) for a preset.
 
     ``days`` (1-based) and ``runs`` select part of the matrix, e.g. to rehearse one day. The run
     ids, random streams and bytes of the selected runs are those of the full campaign.
     ``variants`` (``rig.variants``) change the liner signal, the mount or the loads; they are
-    recorded in campaign.yaml's ``simulated`` section.
+    recorded in campaign.yaml's ``simulated`` section. ``reglue`` names runs before which the
+    sensor is glued anew (a new tilt and encoder-zero offset, as on a new day) for the rest of
+    their day: an installation change the featurize step must find at that run.
     """
     started = time.perf_counter()
     if preset not in PRESETS:
@@ -592,6 +589,7 @@ def simulate(
                 "seed": seed,
                 "simulator_version": SIMULATOR_VERSION,
                 **({"variants": list(variants)} if variants else {}),
+                **({"reglued_before": list(reglue)} if reglue else {}),
             },
         },
     )
@@ -629,8 +627,9 @@ def simulate(
         chip = acquisition.draw_run_sensor(np.random.default_rng([seed, _STREAM_CHIP]), cfg.sensor).cross_axis
         for row in plan:
             (staging / row.day_folder).mkdir(exist_ok=True)
+        run_mounts = _run_mounts(full_plan, mounts, reglue, seed, cfg)
         jobs = [
-            (row, i, spec, chosen, cfg, mounts[row.day], seed, origins[i], staging / row.day_folder, chip)
+            (row, i, spec, chosen, cfg, run_mounts[i], seed, origins[i], staging / row.day_folder, chip)
             for i, row in selected
         ]
         outputs = _run_all(jobs, workers, progress)
@@ -666,6 +665,28 @@ def simulate(
         n_revolutions=sum(o.revolutions.num_rows for o in outputs),
         seconds=time.perf_counter() - started,
     )
+
+
+def _run_mounts(
+    plan: Sequence[PlanRow],
+    day_mounts: dict[dt.date, acquisition.SensorMount],
+    reglue: Sequence[str],
+    seed: int,
+    cfg: SimulatorConfig,
+) -> list[acquisition.SensorMount]:
+    """Each run's mount: its day's, or a new gluing from a ``reglue`` run to the end of its day."""
+    known = {row.run_id for row in plan}
+    unknown = [r for r in reglue if r not in known]
+    if unknown:
+        raise BadInputError(f"--reglue names runs the preset does not have: {', '.join(unknown)}")
+    out: list[acquisition.SensorMount] = []
+    current: dict[dt.date, acquisition.SensorMount] = dict(day_mounts)
+    for k, row in enumerate(plan):
+        if row.run_id in reglue:
+            rng = np.random.default_rng([seed, _STREAM_REGLUE, k])
+            current[row.day] = acquisition.draw_mount(rng, cfg.sensor)
+        out.append(current[row.day])
+    return out
 
 
 def _simulate_job(job: tuple[Any, ...]) -> RunOutput:

@@ -1,0 +1,279 @@
+"""The sensor's self-calibration: its installation read from the run's own signal, away from the patch.
+
+Outside the contact patch the liner rolls on a circle and the truth is known from physics
+(docs/physics.md §2.2–2.3): the circumferential specific force is the gravity swing g·sin ψ, the
+lateral one is zero (no camber), the radial one is ω²r + g·cos ψ, ψ being the sensor's angle
+after the patch centre, ω the encoder's speed and r the campaign's ``tire.liner_radius_m``. A glued
+sensor reads ``m = A·t + b``: ``A`` its tilt, cross-axis leaks and gains, ``b`` its zero offsets
+(physics.md §5). Regressing each axis's out-of-patch samples on ``sin ψ``, ``ω²r/g + cos ψ`` and a
+constant gives two columns of ``A`` — how the sensor sees the circumferential and the radial
+directions — and ``b``:
+
+* the radial column comes mostly from the ω²r level (tens to hundreds of g), which a constant-
+  speed run cannot tell from a zero offset; the gravity swing (1 g) tells them apart without any
+  assumption. The two are combined through the datasheet's prior on the offsets (±0.1 g, the
+  conditional-Gaussian update of the offset-free fit), and the radial gain of the gravity swing
+  alone is kept as the independent check: where it disagrees with the combined one beyond its
+  uncertainty (a wrong liner radius, an offset far beyond any datasheet, a far-field deformation
+  the model does not have), the calibration is refused and says so. The swing is drowned by the
+  belt's free vibrations as the speed grows (they scale as V², below), so the check's tolerance
+  grows with ω²r: it is sharp at 30 km/h and loose at 90;
+* the circumferential column is measured from the gravity swing too, and recorded, but not
+  applied: away from the patch the liner still carries the belt's free vibrations, excited at
+  every exit and growing as V², and their 1st-harmonic share biases a 1 g swing beyond use above
+  about 30 km/h (a 90 km/h run reads a circumferential gain of 0.7 or 1.5 depending on the arc
+  used). The correction takes the circumferential direction as the sensor's x axis made
+  orthogonal to the measured radial direction, at unit gain, its sign from the patch's x-peaks
+  (``PatchPhase.polarity``; the gravity swing's sign must agree);
+* the lateral column cannot be seen (the true lateral signal is zero there): it completes the
+  other two to a right-handed frame at unit gain (a mount reversed 180° about the radial axis
+  flips it with the x axis, as it should).
+
+So what is corrected is the radial direction — the apparent tilt, the radial→lateral and
+radial→circumferential leaks that put the large patch signal into ay and ax — the radial gain
+and the zero offsets; a yaw about the radial axis is measured but not undone.
+
+Uncertainties are jackknife estimates over blocks of revolutions, so they include the noise's
+correlation (vibration, tread pitch) that a per-sample formula would miss. The correction
+``A⁻¹(m − b)`` turns the run's three axes into the liner's own frame before any window is cut,
+so runs and days with different gluings give the same windows for the same forces.
+
+Pure: arrays in, a ``SensorCalibration`` out.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+G = 9.80665
+BLOCKS = 10  # jackknife blocks (contiguous stretches of the run)
+
+
+@dataclass(frozen=True)
+class CalibrationParams:
+    """The knobs of the self-calibration (``params.yaml`` ``featurize:`` ``calibration_*``)."""
+
+    enabled: bool = True  # False: windows from the uncorrected axes (the estimates are still made)
+    clearance_deg: float = 75.0  # samples at least this far from the patch centre are "out of patch"
+    offset_prior_g: float = 0.1  # the datasheets' zero-g offset (physics.md §5: ±50–150 mg)
+    min_revolutions: int = 5  # fewer: no calibration
+    max_tilt_deg: float = 15.0  # beyond: not a glued sensor, or the axes are mislabelled
+    gain_range: tuple[float, float] = (0.7, 1.3)
+    max_offset_g: float = 1.0  # a zero offset beyond this is not a sensor's (datasheets: ±0.15 g)
+    check_sigmas: float = 5.0  # the gravity swing's radial gain must agree within this many sd …
+    check_floor: float = 0.03  # … plus this share (the liner radius is nominal, the top not a circle)
+    check_per_g: float = 0.001  # … plus this share per g of ω²r (the belt's vibrations grow as V²)
+
+
+@dataclass(frozen=True)
+class SensorCalibration:
+    """One run's sensor installation: ``reading = matrix · true + offset_g``.
+
+    Axes x, y, z: circumferential, lateral, radial.
+    """
+
+    matrix: np.ndarray  # (3, 3) the correction's; columns 0 and 1 constructed, column 2 measured
+    offset_g: np.ndarray  # (3,)
+    matrix_sd: np.ndarray  # (3, 3); NaN for the constructed columns
+    offset_sd_g: np.ndarray  # (3,)
+    circumferential: np.ndarray  # (3,) the gravity swing's circumferential column (recorded, not applied)
+    circumferential_sd: np.ndarray
+    radial_gain_gravity: float  # the radial gain from the gravity swing alone (the check)
+    radial_gain_gravity_sd: float
+    samples: int  # out-of-patch samples used
+    revolutions: int
+    problem: str = ""  # why the calibration cannot be trusted (empty: it can)
+    centripetal_g: float = math.nan  # the run's mean ω²r (g) over the samples used
+
+    @property
+    def trusted(self) -> bool:
+        return not self.problem and bool(np.isfinite(self.matrix).all())
+
+    @property
+    def tilt_deg(self) -> float:
+        """The radial direction's angle off the sensor's z axis (mount tilt and chip leaks together)."""
+        c = self.matrix[:, 2]
+        return math.degrees(math.atan2(math.hypot(c[0], c[1]), abs(c[2])))
+
+    @property
+    def radial_gain(self) -> float:
+        return float(np.linalg.norm(self.matrix[:, 2]))
+
+    def leak(self, into: int, source: int) -> float:
+        """How much of the liner's ``source`` axis the sensor's ``into`` axis reads, per unit of it."""
+        return float(self.matrix[into, source] / self.matrix[source, source])
+
+    def leak_sd(self, into: int, source: int) -> float:
+        a, s = self.matrix[into, source], self.matrix[source, source]
+        sa, ss = self.matrix_sd[into, source], self.matrix_sd[source, source]
+        return float(math.hypot(sa / s, a * ss / (s * s)))
+
+    def correct(self, ax: np.ndarray, ay: np.ndarray, az: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The three axes in the liner's frame, ``A⁻¹(m − b)``, float32 like the input (NaN stays NaN)."""
+        inverse = np.linalg.inv(self.matrix).astype(np.float32)
+        m = np.stack([np.asarray(a, dtype=np.float32) for a in (ax, ay, az)])
+        m -= self.offset_g.astype(np.float32)[:, None]
+        out = inverse @ m
+        return out[0], out[1], out[2]
+
+    def uncorrect(self, windows: np.ndarray) -> np.ndarray:
+        """Corrected (3, …) windows back to what the sensor read: ``A·w + b`` (the correction is linear)."""
+        w = np.asarray(windows, dtype=np.float64)
+        flat = w.reshape(3, -1)
+        return (self.matrix @ flat + self.offset_g[:, None]).reshape(w.shape).astype(np.float32)
+
+
+def _failed(reason: str, samples: int = 0, revolutions: int = 0) -> SensorCalibration:
+    nan3, nan = np.full((3, 3), np.nan), np.full(3, np.nan)
+    return SensorCalibration(nan3, nan, nan3, nan, nan, nan, math.nan, math.nan, samples, revolutions, reason)
+
+
+def _solve(gram: np.ndarray, moment: np.ndarray) -> np.ndarray:
+    """Least squares from normal equations: (3, 3) gram, (3, axes) moment → (3, axes) coefficients."""
+    return np.linalg.solve(gram, moment)
+
+
+def estimate_calibration(
+    ax: np.ndarray,
+    ay: np.ndarray,
+    az: np.ndarray,
+    encoder: np.ndarray,
+    counts_per_rev: int,
+    patch_centre_counts: float,
+    omega_rad_s: np.ndarray,
+    liner_radius_m: float,
+    bad: np.ndarray | None = None,
+    x_polarity: int = 1,
+    params: CalibrationParams | None = None,
+) -> SensorCalibration:
+    """The sensor's installation from one run's out-of-patch samples.
+
+    ``encoder`` counts up (the caller turned a down-counting one round); ``patch_centre_counts``
+    is where the patch centre lies modulo ``counts_per_rev``; ``omega_rad_s`` is each sample's
+    wheel speed; ``bad`` marks samples not to use (the ingest's quality bits, NaN);
+    ``x_polarity`` is +1 where the patch's x maximum comes first (the sensor's x axis along the
+    rolling direction), −1 where the minimum does.
+    """
+    params = params or CalibrationParams()
+    cpr = int(counts_per_rev)
+    if not (math.isfinite(liner_radius_m) and liner_radius_m > 0):
+        return _failed("the campaign gives no liner radius (tire.liner_radius_m): ω²r is unknown")
+    counts = np.asarray(encoder, dtype=np.float64)
+    psi = ((counts - patch_centre_counts) % cpr) * (2.0 * math.pi / cpr)
+    clearance = math.radians(params.clearance_deg)
+    m = np.stack([np.asarray(a, dtype=np.float64) for a in (ax, ay, az)])
+    use = (psi >= clearance) & (psi <= 2.0 * math.pi - clearance) & np.isfinite(m).all(axis=0)
+    use &= np.isfinite(omega_rad_s)
+    if bad is not None:
+        use &= ~np.asarray(bad, dtype=bool)
+    idx = np.flatnonzero(use)
+    turns = (counts[-1] - counts[0]) / cpr if counts.size else 0.0
+    revolutions = int(turns)
+    if revolutions < params.min_revolutions or idx.size < 100:
+        return _failed(
+            f"only {revolutions} revolutions with {idx.size} out-of-patch samples "
+            f"(at least {params.min_revolutions} revolutions are needed)",
+            int(idx.size), revolutions,
+        )  # fmt: skip
+    psi_u = psi[idx]
+    centripetal = omega_rad_s[idx] ** 2 * liner_radius_m / G
+    x = np.stack([np.sin(psi_u), centripetal + np.cos(psi_u), np.ones(idx.size)])  # (3, n)
+    y = m[:, idx]  # (3 axes, n)
+    # Block sums for the jackknife: contiguous stretches of the run.
+    edges = np.linspace(0, idx.size, BLOCKS + 1).astype(np.int64)
+    grams = np.stack([x[:, a:b] @ x[:, a:b].T for a, b in itertools.pairwise(edges)])
+    moments = np.stack([x[:, a:b] @ y[:, a:b].T for a, b in itertools.pairwise(edges)])
+    gram, moment = grams.sum(axis=0), moments.sum(axis=0)
+    if np.linalg.cond(gram) > 1e12:
+        reason = "the out-of-patch samples do not cover enough of the revolution"
+        return _failed(reason, int(idx.size), revolutions)
+    full = _solve(gram, moment)  # (3 coefficients, 3 axes): the offset-free (gravity) fit
+    jack = np.stack([_solve(gram - grams[k], moment - moments[k]) for k in range(BLOCKS)])
+    # jackknife covariance of each axis's three coefficients
+    dev = jack - jack.mean(axis=0)
+    cov = (BLOCKS - 1) / BLOCKS * np.einsum("kia,kja->aij", dev, dev)  # (axes, 3, 3)
+    prior = params.offset_prior_g**2
+    coef = np.empty((3, 3))
+    coef_sd = np.empty((3, 3))
+    for axis in range(3):
+        beta, sigma = full[:, axis], cov[axis]
+        # the datasheet's prior "offset ≈ 0 ± offset_prior_g" as a pseudo-measurement of b
+        gain = sigma[:, 2] / (sigma[2, 2] + prior)
+        coef[:, axis] = beta - gain * beta[2]
+        post = sigma - np.outer(gain, sigma[2, :])
+        coef_sd[:, axis] = np.sqrt(np.clip(np.diag(post), 0.0, None))
+    circ, radial, offset = coef[0], coef[1], coef[2]
+    r_hat = radial / np.linalg.norm(radial)
+    sign = 1.0 if x_polarity >= 0 else -1.0
+    x_dir = sign * (np.eye(3)[0] - r_hat[0] * r_hat)
+    x_dir /= np.linalg.norm(x_dir)
+    lateral = np.cross(r_hat, x_dir)
+    matrix = np.column_stack([x_dir, lateral, radial])
+    nan = np.full(3, np.nan)
+    matrix_sd = np.column_stack([nan, nan, coef_sd[1]])
+    gravity_gain, gravity_sd = float(full[1, 2]), float(math.sqrt(max(cov[2][1, 1], 0.0)))
+    calibration = SensorCalibration(
+        matrix,
+        offset,
+        matrix_sd,
+        coef_sd[2],
+        circ,
+        coef_sd[0],
+        gravity_gain,
+        gravity_sd,
+        int(idx.size),
+        revolutions,
+    )
+    return _checked(calibration, params)
+
+
+def _checked(c: SensorCalibration, params: CalibrationParams) -> SensorCalibration:
+    """The calibration with ``problem`` set where it fails a plausibility or the independent check."""
+    problem = ""
+    lo, hi = params.gain_range
+    radial_gain = c.radial_gain
+    x_sign = float(np.sign(c.matrix[0, 0]))
+    if c.tilt_deg > params.max_tilt_deg:
+        problem = (
+            f"the radial direction reads {c.tilt_deg:.1f}° off the sensor's z axis (more than "
+            f"{params.max_tilt_deg:g}°): not a glued sensor's tilt; check campaign.yaml's sensor.axes"
+        )
+    elif not lo <= radial_gain <= hi:
+        problem = (
+            f"an implausible radial gain ({radial_gain:.3f}; expected {lo:g}–{hi:g}): check "
+            "sensor.axes, the sensor's units and tire.liner_radius_m"
+        )
+    elif np.nanmax(np.abs(c.offset_g)) > params.max_offset_g:
+        worst = int(np.nanargmax(np.abs(c.offset_g)))
+        problem = (
+            f"the {'xyz'[worst]} axis reads a zero offset of {c.offset_g[worst]:+.2f} g outside the "
+            f"patch (a sensor's is within ±{params.max_offset_g:g} g): a disturbed or mislabelled axis"
+        )
+    elif c.circumferential[0] * x_sign < 0 and abs(c.circumferential[0]) > 3.0 * c.circumferential_sd[0]:
+        problem = (
+            "the gravity swing and the patch's circumferential peaks disagree on which way the "
+            "sensor's x axis points"
+        )
+    else:
+        share = params.check_floor + params.check_per_g * c.centripetal_g
+        tolerance = params.check_sigmas * c.radial_gain_gravity_sd + share * radial_gain
+        if abs(c.radial_gain_gravity - c.matrix[2, 2]) > tolerance:
+            problem = (
+                f"the radial gain from the gravity swing ({c.radial_gain_gravity:.3f} ± "
+                f"{c.radial_gain_gravity_sd:.3f}) and from the ω²r level ({c.matrix[2, 2]:.3f}) disagree: "
+                "tire.liner_radius_m may be wrong, or an offset is far beyond the datasheet's"
+            )
+    if problem:
+        return SensorCalibration(
+            c.matrix, c.offset_g, c.matrix_sd, c.offset_sd_g, c.circumferential, c.circumferential_sd,
+            c.radial_gain_gravity, c.radial_gain_gravity_sd, c.samples, c.revolutions, problem,
+            c.centripetal_g,
+        )  # fmt: skip
+    return c
+
+
+__all__ = ["CalibrationParams", "SensorCalibration", "estimate_calibration"]
