@@ -92,6 +92,14 @@ def register(app: typer.Typer) -> None:
                 "asymmetric, short-patch, reversed, near-index; see docs/simulator.md",
             ),
         ] = None,
+        reglue: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--reglue",
+                help="A run before which the sensor is glued anew, for the rest of its day "
+                "(repeatable): an installation change featurize must find",
+            ),
+        ] = None,
         figures: Annotated[
             Path | None, typer.Option(help="Draw the overview figures into this folder")
         ] = None,
@@ -164,6 +172,7 @@ def register(app: typer.Typer) -> None:
                 workers=workers,
                 progress=lambda _run: bar.advance(task),
                 variants=tuple(variants or ()),
+                reglue=tuple(reglue or ()),
             )
         typer.echo(
             f"simulated {len(result.plan)} runs of campaign {result.campaign.campaign_id} "
