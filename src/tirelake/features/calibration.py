@@ -108,9 +108,16 @@ class SensorCalibration:
         return float(self.matrix[into, source] / self.matrix[source, source])
 
     def leak_sd(self, into: int, source: int) -> float:
-        a, s = self.matrix[into, source], self.matrix[source, source]
-        sa, ss = self.matrix_sd[into, source], self.matrix_sd[source, source]
-        return float(math.hypot(sa / s, a * ss / (s * s)))
+        return ratio_sd(
+            self.matrix[into, source], self.matrix[source, source],
+            self.matrix_sd[into, source], self.matrix_sd[source, source],
+        )  # fmt: skip
+
+    @property
+    def circumferential_leak(self) -> tuple[float, float]:
+        """The gravity swing's circumferential→lateral leak and its sd (recorded, not applied)."""
+        c, sd = self.circumferential, self.circumferential_sd
+        return float(c[1] / c[0]), ratio_sd(c[1], c[0], sd[1], sd[0])
 
     def correct(self, ax: np.ndarray, ay: np.ndarray, az: np.ndarray) -> tuple[np.ndarray, ...]:
         """The three axes in the liner's frame, ``A⁻¹(m − b)``, float32 like the input (NaN stays NaN)."""
@@ -127,14 +134,14 @@ class SensorCalibration:
         return (self.matrix @ flat + self.offset_g[:, None]).reshape(w.shape).astype(np.float32)
 
 
+def ratio_sd(a: float, b: float, sa: float, sb: float) -> float:
+    """First-order sd of ``a / b`` from independent sds of ``a`` and ``b``."""
+    return float(math.hypot(sa / b, a * sb / (b * b)))
+
+
 def _failed(reason: str, samples: int = 0, revolutions: int = 0) -> SensorCalibration:
     nan3, nan = np.full((3, 3), np.nan), np.full(3, np.nan)
     return SensorCalibration(nan3, nan, nan3, nan, nan, nan, math.nan, math.nan, samples, revolutions, reason)
-
-
-def _solve(gram: np.ndarray, moment: np.ndarray) -> np.ndarray:
-    """Least squares from normal equations: (3, 3) gram, (3, axes) moment → (3, axes) coefficients."""
-    return np.linalg.solve(gram, moment)
 
 
 def estimate_calibration(
@@ -191,8 +198,9 @@ def estimate_calibration(
     if np.linalg.cond(gram) > 1e12:
         reason = "the out-of-patch samples do not cover enough of the revolution"
         return _failed(reason, int(idx.size), revolutions)
-    full = _solve(gram, moment)  # (3 coefficients, 3 axes): the offset-free (gravity) fit
-    jack = np.stack([_solve(gram - grams[k], moment - moments[k]) for k in range(BLOCKS)])
+    # least squares from the normal equations: (3 coefficients, 3 axes), the offset-free (gravity) fit
+    full = np.linalg.solve(gram, moment)
+    jack = np.stack([np.linalg.solve(gram - grams[k], moment - moments[k]) for k in range(BLOCKS)])
     # jackknife covariance of each axis's three coefficients
     dev = jack - jack.mean(axis=0)
     cov = (BLOCKS - 1) / BLOCKS * np.einsum("kia,kja->aij", dev, dev)  # (axes, 3, 3)

@@ -241,17 +241,12 @@ class _BadSamples:
         return out
 
 
-def locate_patches(
-    signals: RunSignals, params: FeatureParams | None = None, workers: int | None = None
-) -> Patches:
-    """Every contact-patch passage of a run: B, C, D, the three resampled windows, and why not.
-
-    ``workers`` is handed to the FFT (scipy.fft): None uses one thread.
-    """
-    params = params or FeatureParams()
+def _revolutions_and_phase(
+    signals: RunSignals, params: FeatureParams
+) -> tuple[np.ndarray, RevolutionGrid, PatchPhase]:
+    """The encoder counting up, the revolution grid and the run's patch phase (on the axes as read)."""
     n = signals.n_samples
     cpr = int(signals.counts_per_rev)
-    n_points = params.n_points
     if n < 16 or signals.encoder.shape[0] != n:
         raise FeatureError(f"the recording holds {n} samples and {signals.encoder.shape[0]} encoder counts")
     encoder = np.asarray(signals.encoder)
@@ -265,6 +260,31 @@ def locate_patches(
         signals.ax, signals.az, encoder, cpr, grid.rate, signals.range_g, params, signals.quality,
         signals.sample_rate_hz, signals.liner_radius_m,
     )  # fmt: skip
+    return encoder, grid, phase
+
+
+def calibrate_run(signals: RunSignals, params: FeatureParams | None = None) -> SensorCalibration | None:
+    """The run's sensor calibration alone, as ``locate_patches`` makes it (None: no patch phase).
+
+    Raises ``FeatureError`` as ``locate_patches`` does for a recording without whole revolutions.
+    """
+    params = params or FeatureParams()
+    encoder, grid, phase = _revolutions_and_phase(signals, params)
+    return self_calibrate(signals, encoder, grid, phase, params)[0]
+
+
+def locate_patches(
+    signals: RunSignals, params: FeatureParams | None = None, workers: int | None = None
+) -> Patches:
+    """Every contact-patch passage of a run: B, C, D, the three resampled windows, and why not.
+
+    ``workers`` is handed to the FFT (scipy.fft): None uses one thread.
+    """
+    params = params or FeatureParams()
+    n = signals.n_samples
+    cpr = int(signals.counts_per_rev)
+    n_points = params.n_points
+    encoder, grid, phase = _revolutions_and_phase(signals, params)
     calibration, signals = self_calibrate(signals, encoder, grid, phase, params)
     corrected = calibration is not None and params.self_calibrate and calibration.trusted
     if corrected:  # the patch again, on the axes in the liner's frame
@@ -441,4 +461,12 @@ def self_calibrate(
     return calibration, dataclasses.replace(signals, ax=ax, ay=ay, az=az, quality=quality)
 
 
-__all__ = ["FeatureError", "Patches", "SegmentPlan", "locate_patches", "plan_segments", "self_calibrate"]
+__all__ = [
+    "FeatureError",
+    "Patches",
+    "SegmentPlan",
+    "calibrate_run",
+    "locate_patches",
+    "plan_segments",
+    "self_calibrate",
+]

@@ -99,7 +99,8 @@ def calibration_row(
         row.update(problem="no contact patch was located, so there is no out-of-patch signal to calibrate on")
         return row
     c = calibration
-    circ, circ_sd = c.circumferential, c.circumferential_sd
+    circ = c.circumferential
+    circ_leak, circ_leak_sd = c.circumferential_leak
     finite = bool(np.isfinite(c.matrix).all())
     row.update(
         problem=c.problem or None,
@@ -115,10 +116,8 @@ def calibration_row(
         gain_radial_sd=float(c.matrix_sd[2, 2]),
         gain_radial_gravity=c.radial_gain_gravity,
         gain_radial_gravity_sd=c.radial_gain_gravity_sd,
-        leak_circumferential_to_lateral=float(circ[1] / circ[0]),
-        leak_circumferential_to_lateral_sd=float(
-            math.hypot(circ_sd[1] / circ[0], circ[1] * circ_sd[0] / circ[0] ** 2)
-        ),
+        leak_circumferential_to_lateral=circ_leak,
+        leak_circumferential_to_lateral_sd=circ_leak_sd,
         gain_circumferential=float(abs(circ[0])),
         offset_x_g=float(c.offset_g[0]),
         offset_y_g=float(c.offset_g[1]),

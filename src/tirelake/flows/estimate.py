@@ -35,7 +35,7 @@ from prefect.cache_policies import NO_CACHE
 from tirelake.config import load_params, project_root
 from tirelake.errors import BadInputError
 from tirelake.features.calibration import SensorCalibration
-from tirelake.features.extract import FeatureError, locate_patches
+from tirelake.features.extract import FeatureError, calibrate_run
 from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunSignals
 from tirelake.features.params import FeatureParams
 from tirelake.models.dataset import FORCES
@@ -218,10 +218,10 @@ def installation_of(daq, config: StreamConfig) -> SensorCalibration | None:
         range_g=config.range_g, liner_radius_m=config.liner_radius_m,
     )  # fmt: skip
     try:
-        patches = locate_patches(signals, config.features)
+        calibration = calibrate_run(signals, config.features)
     except FeatureError:
         return None
-    return patches.calibration if patches.corrected else None
+    return calibration if calibration is not None and calibration.trusted else None
 
 
 def stream_recording(
