@@ -77,7 +77,9 @@ def test_repro_writes_the_table_figures_and_metrics(clone: tuple[Path, dict[str,
         "fig15_fy_vs_slip.png",
         "estimates_Fz_nn.png",
         "methods_Fx.png",
+        "installation.png",
     } <= figures
+    assert "corrected vs uncorrected windows" in table and "## Sensor installations" in table
     shown = _run(["dvc", "metrics", "show", "--json"], repo, env)
     assert "Fz/nn" in shown and "grouped_mean" in shown
     assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
@@ -108,10 +110,11 @@ def test_a_forest_parameter_reruns_only_the_forest_and_the_report(clone: tuple[P
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     status = _run(["dvc", "status"], repo, env)
     changed = set(re.findall(r"^(\S+):\s*$", status, flags=re.M))
-    assert changed == {"train@Fx-rf", "train@Fy-rf", "train@Fz-rf"}
+    # calibration-effect trains the forest too, on corrected and uncorrected windows
+    assert changed == {"train@Fx-rf", "train@Fy-rf", "train@Fz-rf", "calibration-effect"}
     out = _run(["dvc", "repro"], repo, env)
     ran = set(re.findall(r"Running stage '([^']+)'", out))
-    assert ran == {"train@Fx-rf", "train@Fy-rf", "train@Fz-rf", "report"}
+    assert ran == {"train@Fx-rf", "train@Fy-rf", "train@Fz-rf", "calibration-effect", "report"}
     assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
 
 

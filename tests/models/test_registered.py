@@ -43,8 +43,12 @@ def test_a_fy_model_trained_on_cornering_flags_free_rolling_at_a_speed_it_never_
     )
     trusted = role.model.predict_with_trust(free.X)
     assert trusted["out_of_domain"].mean() >= 0.95
-    # ... and the estimates it flags are wrong: the cornering model has never seen that speed
-    assert _rmse(trusted["estimate_n"] - free.y) > 150.0
+    # ... and the estimates it flags are worse than those of a model that saw that speed (runs held out)
+    flagged = _rmse(trusted["estimate_n"] - free.y)
+    whole = build_dataset(campaign, "Fy", maneuvers=None)
+    seen = train_registered(whole, make_estimator("physics", dataset=whole), n_splits=10, domain=DOMAIN)
+    held = seen.frames["grouped"].filter(pl.col("maneuver") == "free_rolling")
+    assert flagged > 1.5 * _rmse(held["residual_n"])  # measured 136 N against 71 N
     # the flag is not raised on everything: cornering runs held out are in domain
     assert role.out_of_domain_share["grouped"] <= 0.05
     assert np.isfinite(trusted["domain_score"]).all() and (trusted["domain_score"] > 0).all()
@@ -57,11 +61,13 @@ def test_the_registered_fy_model_estimates_free_rolling_within_100_n_on_runs_hel
     held = role.frames["grouped"].filter(pl.col("maneuver") == "free_rolling")
     assert held.height == int((whole.keys["maneuver"] == "free_rolling").sum())
     assert _rmse(held["residual_n"]) < 100.0
-    # the paper's Fy model (cornering only) on the same free-rolling revolutions, for contrast
+    # the paper's Fy model (cornering only) on the same free-rolling revolutions, for contrast: with the
+    # sensor self-calibrated it no longer meets each day's own leak there, so the gap is smaller
+    # than it was on the raw axes (2 ×); measured 124 N against 83 N
     cornering = build_dataset(smoke_table, "Fy")
     paper = make_estimator("physics", dataset=cornering).fit(cornering.X, cornering.y)
     free = build_dataset(smoke_table, "Fy", maneuvers=["free_rolling"])
-    assert _rmse(paper.predict(free.X) - free.y) > 2 * _rmse(held["residual_n"])
+    assert _rmse(paper.predict(free.X) - free.y) > 1.3 * _rmse(held["residual_n"])
 
 
 def test_intervals_cover_runs_held_out_and_every_held_out_row_carries_its_interval(smoke_table):

@@ -41,9 +41,50 @@ def register(app: typer.Typer) -> None:
             champion_protocol=train.get("champion_protocol", "grouped"),
             n_points=n_points,
             figure_method=report.get("figure_method", "nn"),
+            calibration_effect_json=resolve(Path(report.get("out", "reports")) / "calibration_effect.json"),
         )
         typer.echo(result.markdown)
         typer.echo(
             f"written: {result.table_path}, {result.metrics_path}, {len(result.figures)} figures, "
             f"{len(result.plots)} plot data files"
         )
+
+    @app.command("calibration-effect")
+    def calibration_effect_command(
+        lake: Annotated[str | None, typer.Option(help="The lake (default: params.yaml train.lake)")] = None,
+        campaign: Annotated[str | None, typer.Option(help="The campaign, if the lake holds several")] = None,
+        out: Annotated[
+            Path | None, typer.Option(help="JSON to write (default: <report.out>/calibration_effect.json)")
+        ] = None,
+    ) -> None:
+        """Train the fast methods of train.methods (all but the RNN) on corrected and on uncorrected
+        windows (the paper's split and the day held out) and write what the sensor's
+        self-calibration changes; print it as a table."""
+        from tirelake.cli import fail
+        from tirelake.errors import TirelakeError
+        from tirelake.features import installation
+        from tirelake.flows.training import revolutions_for
+        from tirelake.lake.scan import scan_table
+        from tirelake.report import calibration_effect
+
+        params = load_params()
+        train = params.get("train", {})
+        feat = params.get("featurize", {})
+        n_points = round(float(feat.get("window_deg", 35.0)) / float(feat.get("step_deg", 0.5))) + 1
+        target = resolve(
+            out or Path(params.get("report", {}).get("out", "reports")) / "calibration_effect.json"
+        )
+        try:
+            where = resolve_lake(lake or train.get("lake", "data/lake"))
+            revolutions, name, _ = revolutions_for(where, campaign, n_points)
+            installation.register()
+            calibration = scan_table(where, installation.TABLE, campaign=name).collect()
+            methods = [m for m in train.get("methods") or () if m in calibration_effect.METHODS]
+            document = calibration_effect.measure(revolutions, calibration, train, methods=methods)
+        except TirelakeError as exc:
+            fail(str(exc), exc.exit_code)
+            return
+        document["campaign"] = name
+        calibration_effect.write(document, target)
+        typer.echo(calibration_effect.markdown(document))
+        typer.echo(f"written: {target}")

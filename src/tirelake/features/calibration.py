@@ -17,7 +17,9 @@ directions — and ``b``:
   uncertainty (a wrong liner radius, an offset far beyond any datasheet, a far-field deformation
   the model does not have), the calibration is refused and says so. The swing is drowned by the
   belt's free vibrations as the speed grows (they scale as V², below), so the check's tolerance
-  grows with ω²r: it is sharp at 30 km/h and loose at 90;
+  grows with ω²r: it is sharp at 30 km/h and loose at 90. The same vibrations can pull the
+  offset-free fit's offset far beyond any sensor's; where the combined offset of an axis exceeds
+  ``max_offset_g`` (1 g), the datasheet's zero is taken for it (its sd then NaN);
 * the circumferential column is measured from the gravity swing too, and recorded, but not
   applied: away from the patch the liner still carries the belt's free vibrations, excited at
   every exit and growing as V², and their 1st-harmonic share biases a 1 g swing beyond use above
@@ -63,7 +65,7 @@ class CalibrationParams:
     min_revolutions: int = 5  # fewer: no calibration
     max_tilt_deg: float = 15.0  # beyond: not a glued sensor, or the axes are mislabelled
     gain_range: tuple[float, float] = (0.7, 1.3)
-    max_offset_g: float = 1.0  # a zero offset beyond this is not a sensor's (datasheets: ±0.15 g)
+    max_offset_g: float = 1.0  # beyond: not a sensor's offset (datasheets ±0.15 g); the zero is taken
     check_sigmas: float = 5.0  # the gravity swing's radial gain must agree within this many sd …
     check_floor: float = 0.03  # … plus this share (the liner radius is nominal, the top not a circle)
     check_per_g: float = 0.001  # … plus this share per g of ω²r (the belt's vibrations grow as V²)
@@ -121,11 +123,17 @@ class SensorCalibration:
 
     def correct(self, ax: np.ndarray, ay: np.ndarray, az: np.ndarray) -> tuple[np.ndarray, ...]:
         """The three axes in the liner's frame, ``A⁻¹(m − b)``, float32 like the input (NaN stays NaN)."""
-        inverse = np.linalg.inv(self.matrix).astype(np.float32)
-        m = np.stack([np.asarray(a, dtype=np.float32) for a in (ax, ay, az)])
-        m -= self.offset_g.astype(np.float32)[:, None]
-        out = inverse @ m
+        out = self.correct_block(np.stack([np.asarray(a, dtype=np.float32) for a in (ax, ay, az)]))
         return out[0], out[1], out[2]
+
+    def correct_block(self, m: np.ndarray) -> np.ndarray:
+        """A (3, n) block of the axes in the liner's frame, float32.
+
+        The stream corrects its low-passed segments with it: the correction is linear and the
+        low-pass passes a constant unchanged, so correcting before or after filtering agree.
+        """
+        inverse = np.linalg.inv(self.matrix).astype(np.float32)
+        return inverse @ (np.asarray(m, dtype=np.float32) - self.offset_g.astype(np.float32)[:, None])
 
     def uncorrect(self, windows: np.ndarray) -> np.ndarray:
         """Corrected (3, …) windows back to what the sensor read: ``A·w + b`` (the correction is linear)."""
@@ -210,10 +218,18 @@ def estimate_calibration(
     for axis in range(3):
         beta, sigma = full[:, axis], cov[axis]
         # the datasheet's prior "offset ≈ 0 ± offset_prior_g" as a pseudo-measurement of b
-        gain = sigma[:, 2] / (sigma[2, 2] + prior)
-        coef[:, axis] = beta - gain * beta[2]
-        post = sigma - np.outer(gain, sigma[2, :])
-        coef_sd[:, axis] = np.sqrt(np.clip(np.diag(post), 0.0, None))
+        for variance in (prior, 0.0):
+            gain = sigma[:, 2] / (sigma[2, 2] + variance)
+            coef[:, axis] = beta - gain * beta[2]
+            post = sigma - np.outer(gain, sigma[2, :])
+            coef_sd[:, axis] = np.sqrt(np.clip(np.diag(post), 0.0, None))
+            if abs(coef[2, axis]) <= params.max_offset_g:
+                break
+            # An offset beyond any sensor's: the gravity swing that separates it from the ω²r level
+            # is drowned by the belt's vibrations (they grow as V², the jackknife does not see a
+            # bias). Take the datasheet's zero instead; the offset is then not measured (sd NaN).
+        if variance == 0.0:
+            coef_sd[2, axis] = np.nan
     circ, radial, offset = coef[0], coef[1], coef[2]
     r_hat = radial / np.linalg.norm(radial)
     sign = 1.0 if x_polarity >= 0 else -1.0
@@ -254,12 +270,6 @@ def _checked(c: SensorCalibration, params: CalibrationParams) -> SensorCalibrati
         problem = (
             f"an implausible radial gain ({radial_gain:.3f}; expected {lo:g}–{hi:g}): check "
             "sensor.axes, the sensor's units and tire.liner_radius_m"
-        )
-    elif np.nanmax(np.abs(c.offset_g)) > params.max_offset_g:
-        worst = int(np.nanargmax(np.abs(c.offset_g)))
-        problem = (
-            f"the {'xyz'[worst]} axis reads a zero offset of {c.offset_g[worst]:+.2f} g outside the "
-            f"patch (a sensor's is within ±{params.max_offset_g:g} g): a disturbed or mislabelled axis"
         )
     elif c.circumferential[0] * x_sign < 0 and abs(c.circumferential[0]) > 3.0 * c.circumferential_sd[0]:
         problem = (

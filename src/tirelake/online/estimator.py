@@ -197,9 +197,7 @@ class StreamingEstimator:
             axes = chunk[AXES_BLOCK]
         self.stats.chunks += 1
         self.stats.samples += n
-        self._suspects.scan(axes, first)  # on what the sensor read, before any correction
-        if self._sensor is not None:
-            self._correct(first, first + n)
+        self._suspects.scan(axes, first)
         out: list[RevolutionEstimate] = []
         self._advance(out)
         self._trim()
@@ -341,8 +339,8 @@ class StreamingEstimator:
         """The patch phase from a synchronous average over the warm-up turns (batch: ``patch_phase``).
 
         The first time, the sensor's installation too (batch: ``features.calibration``): the mount's
-        given one, or the warm-up's own; from then on every sample is read in the liner's frame,
-        as the batch pipeline reads the run the models were trained on.
+        given one, or the warm-up's own; from then on the phase and every passage are measured in
+        the liner's frame, as the batch pipeline reads the run the models were trained on.
         """
         start = self._warmup_from
         phase, rate = self._phase_over(start, reached)
@@ -362,7 +360,7 @@ class StreamingEstimator:
         self._adopt(phase, rate, start)
 
     def _calibrate_sensor(self, phase: PatchPhase, rate: float, start: int, stop: int) -> bool:
-        """Adopt the given or the warm-up's sensor calibration; True if the buffer was corrected."""
+        """Adopt the given or the warm-up's sensor calibration; True if there is one."""
         cfg = self.config
         sensor = self._given_sensor
         if sensor is None and cfg.features.self_calibrate:
@@ -381,19 +379,8 @@ class StreamingEstimator:
                 self.stats.notes.append(f"samples {lo}-{stop}: axes left uncorrected ({found.problem})")
         if sensor is None:
             return False
-        self._sensor = sensor
-        self._correct(self._buf.base, self._buf.end)
+        self._sensor = sensor  # the buffer keeps what the sensor read; what is measured is corrected
         return True
-
-    def _correct(self, start: int, stop: int) -> None:
-        """Samples ``start … stop − 1`` of the buffer, in place, in the liner's frame."""
-        assert self._sensor is not None
-        inverse = np.linalg.inv(self._sensor.matrix).astype(np.float32)
-        offset = self._sensor.offset_g.astype(np.float32)[:, None]
-        blocks = [AXES_BLOCK] + ([FILTERED_BLOCK] if self._causal is not None else [])
-        for block in blocks:  # the causal filter has unit gain at 0 Hz: the offset passes it unchanged
-            values = self._buf.view(block, start, stop)
-            values[...] = inverse @ (values - offset)
 
     def _phase_over(self, start: int, stop: int) -> tuple[PatchPhase | None, float]:
         """The patch phase over samples ``start … stop − 1``, and the speed to size segments for.
@@ -409,6 +396,8 @@ class StreamingEstimator:
         rate = _slowest_turn(enc, self.config.counts_per_rev, rate)
         axes = self._buf.view(AXES_BLOCK, start, stop)
         quality = sample_quality(axes[0], axes[1], axes[2], self.config.range_g)
+        if self._sensor is not None:
+            axes = self._sensor.correct_block(axes)
         cfg = self.config
         phase = patch_phase(
             axes[0], axes[2], enc, cfg.counts_per_rev, rate, cfg.range_g, cfg.features, quality,
@@ -514,6 +503,7 @@ class StreamingEstimator:
             stream_end=self._buf.end if final else None,
             suspects=self._suspects,
             begun=begun,
+            sensor=self._sensor,
         )
         estimate = self._estimate(passage, min(ready, self._buf.end))
         self._measured = passage  # learnt from before anything else happens (``_advance``)

@@ -37,6 +37,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 from scipy.signal import sosfilt, sosfilt_zi
 
+from tirelake.features.calibration import SensorCalibration
 from tirelake.features.filters import kernel_reach, lowpass_segments, lowpass_sos, segment_length
 from tirelake.features.params import FeatureParams
 from tirelake.features.patch import (
@@ -451,10 +452,15 @@ def measure_passage(
     stream_end: int | None = None,
     suspects: SuspectSamples | None = None,
     begun: PassageStart | None = None,
+    sensor: SensorCalibration | None = None,
 ) -> Passage:
     """Measure the passage whose counts cross ``target`` at absolute sample ``centre``.
 
     ``begun``: the passage's ``begin_passage`` (run at ``plan.early``); None runs it here.
+
+    ``sensor``: the installation's calibration: the low-passed segment is turned into the liner's
+    frame before the patch is looked for (the buffer keeps what the sensor read, so the quality
+    bits are those of the raw samples, as in batch).
 
     ``suspects``: the samples the arrival screen marked; a segment without one has no quality bit
     and skips ``sample_quality`` (None: always examine the segment).
@@ -482,6 +488,8 @@ def measure_passage(
         tail = buf.gather(AXES_BLOCK, start + plan.split, length - plan.split)
         filtered = _finite(tail, start + plan.split, suspects) @ plan.filter_tail
         filtered += begun.partial
+    if sensor is not None:
+        filtered = sensor.correct_block(filtered)
     first = plan.first_col  # segment column of filtered[:, 0]
 
     ext = find_patch(  # around the (delayed) centre: the batch pipeline's function, on one row

@@ -18,7 +18,7 @@ import polars as pl
 
 from tirelake.errors import BadInputError
 from tirelake.lake.location import Lake, S3Lake
-from tirelake.report import figures
+from tirelake.report import calibration_effect, figures, installations
 from tirelake.report.table import champions, load_rows, markdown, metrics_document
 
 
@@ -55,7 +55,11 @@ def build_report(
     champion_protocol: str = "grouped",
     n_points: int = 71,
     figure_method: str = "nn",
+    calibration_effect_json: Path | None = None,
 ) -> Report:
+    """The report of ``models_dir``'s training outputs; with the lake, the conditions and the
+    sensor's installations; with ``calibration_effect_json`` (``tirelake calibration-effect``),
+    the corrected-vs-uncorrected table."""
     rows = load_rows(models_dir)
     campaigns = sorted({str(r.metrics["campaign"]) for r in rows})
     if len(campaigns) != 1:
@@ -64,13 +68,27 @@ def build_report(
             "report one campaign at a time"
         )
     out_dir.mkdir(parents=True, exist_ok=True)
+    fig_dir, plot_dir = out_dir / "figures", out_dir / "plots"
     text = markdown(rows, champion_protocol)
+    document = metrics_document(rows, champion_protocol)
+    written: list[Path] = []
+    plots: list[Path] = []
+    if calibration_effect_json is not None and calibration_effect_json.is_file():
+        effect = json.loads(calibration_effect_json.read_text(encoding="utf-8"))
+        text += "\n" + calibration_effect.markdown(effect)
+        document["calibration_effect"] = {
+            f"{r['force']}/{r['method']}": {"corrected": r["corrected"], "uncorrected": r["uncorrected"]}
+            for r in effect["rows"]
+        }
+    mounts = installations.read(lake, campaigns[0])
+    if mounts is not None:
+        text += "\n" + installations.markdown(mounts)
+        written.append(installations.figure(mounts, fig_dir / "installation.png"))
+        plots.append(installations.write_csv(mounts, plot_dir / "installation.csv"))
     table_path = out_dir / "nrms_table.md"
     table_path.write_text(text, encoding="utf-8")
     metrics_path = out_dir / "metrics.json"
-    metrics_path.write_text(
-        json.dumps(metrics_document(rows, champion_protocol), indent=2, sort_keys=True) + "\n"
-    )
+    metrics_path.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
 
     revolutions = _revolutions(lake, campaigns[0], n_points)
     best = champions(rows, champion_protocol)
@@ -82,9 +100,7 @@ def build_report(
         preds = pl.read_parquet(folder / "predictions.parquet")
         paper_preds.setdefault(row.force, {})[row.method] = preds.filter(pl.col("protocol") == "paper")
 
-    fig_dir, plot_dir = out_dir / "figures", out_dir / "plots"
-    written = [figures.cv_boxplot(folds, fig_dir / "fig17_cv_boxplot.png")]
-    plots: list[Path] = []
+    written.append(figures.cv_boxplot(folds, fig_dir / "fig17_cv_boxplot.png"))
     for force, by_method in paper_preds.items():
         method = figure_method if figure_method in by_method else best.get(force, next(iter(by_method)))
         preds = figures._with_conditions(by_method[method], revolutions)

@@ -1,0 +1,126 @@
+"""What the sensor's self-calibration buys: the same models on corrected and on uncorrected windows.
+
+The correction is linear (``m = M·true + b``, ``features.calibration``), and so are the low-pass
+and the windows' interpolation: a corrected window turned back with its run's ``M`` and ``b`` is
+the window the sensor's own axes give at the same revolution and the same angles. So one featurize
+serves both sides, and the comparison isolates the correction (the same revolutions, the same
+patch positions, the same folds), which a second featurize with ``self_calibrate: false`` would not.
+
+Measured with the paper's random split and with the day held out, for the fast methods (the
+physics baseline, the 10-5-1 network, the random forest, gradient boosting); the recurrent network
+is left out for its cost (its day-held-out NRMS on corrected windows is in the main table).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from tirelake.errors import BadInputError
+from tirelake.models.dataset import FORCES
+from tirelake.models.protocols import evaluate
+from tirelake.models.registry import dataset_for, make_estimator
+
+METHODS = ("physics", "nn", "rf", "gbm")
+PROTOCOLS = ("paper", "lodo")
+WINDOWS = ("ax_win", "ay_win", "az_win")
+
+
+def uncorrected(revolutions: pl.DataFrame, calibration: pl.DataFrame) -> pl.DataFrame:
+    """``revolutions`` with each corrected run's windows turned back into what its sensor read."""
+    out = []
+    by_run = {(r["day"], r["run"]): r for r in calibration.iter_rows(named=True)}
+    for (day, run), rows in revolutions.group_by("day", "run", maintain_order=True):
+        cal = by_run.get((day, run))
+        if cal is None or not cal["corrected"]:
+            out.append(rows)
+            continue
+        matrix = np.array(cal["matrix"], dtype=np.float64).reshape(3, 3)
+        offset = np.array([cal["offset_x_g"], cal["offset_y_g"], cal["offset_z_g"]], dtype=np.float64)
+        present = pl.col("ax_win").is_not_null()
+        w = np.stack([rows[name].to_numpy().astype(np.float64) for name in WINDOWS])  # nulls: NaN rows
+        raw = (np.einsum("ij,jnp->inp", matrix, w) + offset[:, None, None]).astype(np.float32)
+        out.append(
+            rows.with_columns(
+                pl.when(present).then(pl.Series(name, raw[k], dtype=rows.schema[name])).alias(name)
+                for k, name in enumerate(WINDOWS)
+            )
+        )
+    return pl.concat(out)
+
+
+def _nrms(frame: pl.DataFrame, force: str, method: str, train: dict[str, Any]) -> dict[str, float]:
+    axes = (train.get("axes") or {}).get(force)
+    dataset = dataset_for(frame, force, method, **({"axes": axes} if axes else {}))
+    estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
+    seed = int(train.get("random_state", 0))
+    results = evaluate(dataset, estimator, PROTOCOLS, {p: {"random_state": seed} for p in PROTOCOLS})
+    return {
+        "paper": float(results["paper"].folds[0].test_nrms),
+        "lodo": float(results["lodo"].summary()["nrms_mean"]),
+    }
+
+
+def measure(
+    revolutions: pl.DataFrame,
+    calibration: pl.DataFrame,
+    train: dict[str, Any],
+    methods: Sequence[str] = METHODS,
+    forces: Sequence[str] = FORCES,
+) -> dict[str, Any]:
+    """NRMS (%) per force, method, protocol, on corrected and on uncorrected windows."""
+    if calibration.height == 0 or not calibration["corrected"].any():
+        raise BadInputError("no run of the campaign was self-calibrated: nothing to compare")
+    if not methods:
+        raise BadInputError(f"no method to compare: train.methods holds none of {', '.join(METHODS)}")
+    raw = uncorrected(revolutions, calibration)
+    rows = []
+    for force in forces:
+        for method in methods:
+            corrected, as_read = _nrms(revolutions, force, method, train), _nrms(raw, force, method, train)
+            rows.append({"force": force, "method": method, "corrected": corrected, "uncorrected": as_read})
+    return {
+        "runs": calibration.height,
+        "runs_corrected": int(calibration["corrected"].sum()),
+        "installations": int(calibration["installation"].max() or 0),
+        "protocols": list(PROTOCOLS),
+        "rows": rows,
+    }
+
+
+def write(document: dict[str, Any], path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return path
+
+
+def markdown(document: dict[str, Any]) -> str:
+    """The comparison as a Markdown table (the report appends it to the NRMS table)."""
+    lines = [
+        "## The sensor's self-calibration: corrected vs uncorrected windows",
+        "",
+        f"{document['runs_corrected']} of {document['runs']} runs corrected; "
+        f"{document['installations']} installations found (sensor_calibration in the lake; "
+        "figures/installation.png). The same revolutions, folds and models; the uncorrected windows "
+        "are the corrected ones turned back with each run's own matrix and offsets.",
+        "",
+        "| Force | Method | Test NRMS (%) uncorrected → corrected "
+        "| Day held out NRMS (%) uncorrected → corrected | Day held out / test, corrected |",
+        "|---|---|---|---|---|",
+    ]
+    for row in document["rows"]:
+        u, c = row["uncorrected"], row["corrected"]
+        ratio = c["lodo"] / c["paper"] if c["paper"] > 0 else float("nan")
+        lines.append(
+            f"| {row['force']} | {row['method']} | {u['paper']:.2f} → {c['paper']:.2f} "
+            f"| {u['lodo']:.2f} → {c['lodo']:.2f} | {ratio:.1f} × |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["METHODS", "markdown", "measure", "uncorrected", "write"]
