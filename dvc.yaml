@@ -94,12 +94,35 @@ stages:
     outs:
       - data/models/${item.force}-${item.method}
 
+  calibration-effect:
+    # the fast methods on corrected and on uncorrected windows (the sensor's self-calibration)
+    cmd: tirelake calibration-effect --lake data/lake --out reports/calibration_effect.json
+    deps:
+      - data/lake/revolutions
+      - data/lake/sensor_calibration
+      - src/tirelake/report/calibration_effect.py
+      - src/tirelake/cli/report.py
+      - src/tirelake/models
+      - src/tirelake/flows/training.py
+    params:
+      - train.methods
+      - train.physics
+      - train.nn
+      - train.rf
+      - train.gbm
+      - train.axes
+      - train.random_state
+    outs:
+      - reports/calibration_effect.json:
+          cache: false
+
   report:
     cmd: tirelake report --models data/models --lake data/lake --out reports
     deps:
       - data/models
       - data/lake/revolutions
       - data/lake/sensor_calibration
+      - reports/calibration_effect.json
       - src/tirelake/report
     params:
       - report.figure_method
