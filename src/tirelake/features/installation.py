@@ -75,8 +75,13 @@ COLUMN_MEANING = {name: meaning for name, _, meaning in _COLUMNS if meaning}
 
 
 def register() -> TableSpec:
+    """Declare the table to the lake (done on import too: a worker process that imports the
+    featurize step must be able to write it)."""
     register_table(SPEC)
     return SPEC
+
+
+register()
 
 
 def _sd_angle(c: SensorCalibration) -> float:
