@@ -1,6 +1,7 @@
 # The pipeline: simulate the demo campaign, ingest it into the lake, featurize, train every
 # (force, method), report. Each stage runs the same `tirelake` command a person would; its
 # params are the params.yaml keys it reads, so changing one reruns exactly what depends on it.
+# Each stage's deps list every source file its command runs (tests/flows/test_dvc_deps.py checks it).
 # Run with the project's environment on PATH: `make demo`, or `. .venv/bin/activate && dvc repro`.
 
 stages:
@@ -9,8 +10,15 @@ stages:
       tirelake simulate --out data/campaigns/demo --truth data/truth/demo --force
       --figures reports/simulator
     deps:
+      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+      - src/tirelake/cli/__init__.py
+      - src/tirelake/config.py
+      - src/tirelake/errors.py
+      - src/tirelake/cli/simulate.py
       - src/tirelake/rig
       - src/tirelake/features  # rig/plots marks the patch featurize finds
+      - src/tirelake/lake/__init__.py
+      - src/tirelake/lake/schemas.py
     params:
       - simulate.preset
       - simulate.seed
@@ -24,8 +32,18 @@ stages:
     cmd: tirelake ingest data/campaigns/demo --lake data/lake
     deps:
       - data/campaigns/demo
+      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+      - src/tirelake/cli/__init__.py
+      - src/tirelake/config.py
+      - src/tirelake/errors.py
+      - src/tirelake/cli/ingest.py
       - src/tirelake/ingest
       - src/tirelake/lake
+      - src/tirelake/rig/__init__.py  # the readers of the rig's export format
+      - src/tirelake/rig/campaign.py
+      - src/tirelake/rig/flattrac_io.py
+      - src/tirelake/rig/tdms_io.py
+      - src/tirelake/rig/test_plan.py
     params:
       - ingest.sync
       - ingest.wheel_speed
@@ -43,10 +61,17 @@ stages:
       - data/lake/signals
       - data/lake/forces
       - data/lake/campaigns
+      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+      - src/tirelake/cli/__init__.py
+      - src/tirelake/config.py
+      - src/tirelake/errors.py
       - src/tirelake/features
+      - src/tirelake/flows/__init__.py
       - src/tirelake/flows/featurize.py
       - src/tirelake/cli/featurize.py
       - src/tirelake/lake
+      - src/tirelake/rig/__init__.py
+      - src/tirelake/rig/test_plan.py
     params:
       - featurize.cutoff_hz
       - featurize.filter_order
@@ -80,8 +105,17 @@ stages:
     cmd: tirelake train --target ${item.force} --method ${item.method} --out data/models
     deps:
       - data/lake/revolutions
+      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+      - src/tirelake/cli/__init__.py
+      - src/tirelake/config.py
+      - src/tirelake/errors.py
+      - src/tirelake/cli/train.py
       - src/tirelake/models
+      - src/tirelake/features/__init__.py
+      - src/tirelake/features/table.py
+      - src/tirelake/flows/__init__.py
       - src/tirelake/flows/training.py
+      - src/tirelake/lake
       - src/tirelake/tracking.py
     params:
       - train.${item.method}
@@ -100,10 +134,21 @@ stages:
     deps:
       - data/lake/revolutions
       - data/lake/sensor_calibration
-      - src/tirelake/report/calibration_effect.py
-      - src/tirelake/cli/report.py
+      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+      - src/tirelake/cli/__init__.py
+      - src/tirelake/config.py
+      - src/tirelake/errors.py
+      - src/tirelake/cli/report.py  # with `report`: the whole of report/ (tests/flows/test_dvc_deps.py)
+      - src/tirelake/report
       - src/tirelake/models
+      - src/tirelake/features/__init__.py
+      - src/tirelake/features/calibration.py
+      - src/tirelake/features/installation.py
+      - src/tirelake/features/table.py
+      - src/tirelake/flows/__init__.py
       - src/tirelake/flows/training.py
+      - src/tirelake/lake
+      - src/tirelake/tracking.py
     params:
       - train.methods
       - train.physics
@@ -123,7 +168,21 @@ stages:
       - data/lake/revolutions
       - data/lake/sensor_calibration
       - reports/calibration_effect.json
+      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+      - src/tirelake/cli/__init__.py
+      - src/tirelake/config.py
+      - src/tirelake/errors.py
+      - src/tirelake/cli/report.py
       - src/tirelake/report
+      - src/tirelake/models  # report/figures draws with the models' own plots
+      - src/tirelake/features/__init__.py
+      - src/tirelake/features/calibration.py
+      - src/tirelake/features/installation.py
+      - src/tirelake/features/table.py
+      - src/tirelake/flows/__init__.py
+      - src/tirelake/flows/training.py
+      - src/tirelake/lake
+      - src/tirelake/tracking.py
     params:
       - report.figure_method
       - train.champion_protocol

@@ -28,8 +28,8 @@ from tirelake.rig.simulator import simulate
 
 SEED = 7
 REGLUED = "d2_co_v060_fz2080_step"  # mid-day 2
-TILT_TOLERANCE_DEG = 0.4  # measured worst 0.35° (docs/features.md "Self-calibration")
-LEAK_TOLERANCE = 0.007  # measured worst 0.68 % (30 km/h runs: the ω²r level is weakest there)
+TILT_TOLERANCE_DEG = 0.3  # the bar; measured worst 0.20° (docs/features.md "Self-calibration")
+LEAK_TOLERANCE = 0.005  # the bar; measured worst 0.39 % (a 30 km/h driving run)
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,11 @@ radial→circumferential leaks that put the large patch signal into ay and ax �
 and the zero offsets; a yaw about the radial axis is measured but not undone.
 
 Uncertainties are jackknife estimates over blocks of revolutions, so they include the noise's
-correlation (vibration, tread pitch) that a per-sample formula would miss. The correction
+correlation (vibration, tread pitch) that a per-sample formula would miss, plus the spread of the
+same fit over nested arcs farther from the patch: a signal the same in every revolution (the
+belt's free vibrations, a constant Fy's lateral deflection out of the patch) is invisible to the
+jackknife but moves the gravity swing's fit with the arc (by ±2–4 % of leak on the demo's 30 km/h
+runs, where the jackknife said ±0.2 %). Where it does, the ω²r level carries the estimate. The correction
 ``A⁻¹(m − b)`` turns the run's three axes into the liner's own frame before any window is cut,
 so runs and days with different gluings give the same windows for the same forces.
 
@@ -63,6 +67,7 @@ class CalibrationParams:
     clearance_deg: float = 75.0  # samples at least this far from the patch centre are "out of patch"
     offset_prior_g: float = 0.1  # the datasheets' zero-g offset (physics.md §5: ±50–150 mg)
     min_revolutions: int = 5  # fewer: no calibration
+    arc_steps_deg: tuple[float, ...] = (15.0, 30.0, 45.0)  # the gravity fit repeated this much farther out
     max_tilt_deg: float = 15.0  # beyond: not a glued sensor, or the axes are mislabelled
     gain_range: tuple[float, float] = (0.7, 1.3)
     max_offset_g: float = 1.0  # beyond: not a sensor's offset (datasheets ±0.15 g); the zero is taken
@@ -198,25 +203,38 @@ def estimate_calibration(
     centripetal = omega_rad_s[idx] ** 2 * liner_radius_m / G
     x = np.stack([np.sin(psi_u), centripetal + np.cos(psi_u), np.ones(idx.size)])  # (3, n)
     y = m[:, idx]  # (3 axes, n)
-    # Block sums for the jackknife: contiguous stretches of the run.
+    # Sums per (block, arc): blocks are contiguous stretches of the run (the jackknife), arcs the
+    # nested bands of distance from the patch centre (the systematic error, below).
+    distance = np.minimum(psi_u, 2.0 * math.pi - psi_u)
+    arc_edges = [clearance + math.radians(step) for step in params.arc_steps_deg]
+    band = np.searchsorted(np.asarray(arc_edges), distance, side="right")  # 0: nearest the patch
+    n_arcs = len(arc_edges) + 1
     edges = np.linspace(0, idx.size, BLOCKS + 1).astype(np.int64)
-    grams = np.stack([x[:, a:b] @ x[:, a:b].T for a, b in itertools.pairwise(edges)])
-    moments = np.stack([x[:, a:b] @ y[:, a:b].T for a, b in itertools.pairwise(edges)])
-    gram, moment = grams.sum(axis=0), moments.sum(axis=0)
+    grams = np.zeros((BLOCKS, n_arcs, 3, 3))
+    moments = np.zeros((BLOCKS, n_arcs, 3, 3))
+    for k, (a, b) in enumerate(itertools.pairwise(edges)):
+        for arc in range(n_arcs):
+            sel = a + np.flatnonzero(band[a:b] == arc)
+            grams[k, arc], moments[k, arc] = x[:, sel] @ x[:, sel].T, x[:, sel] @ y[:, sel].T
+    gram, moment = grams.sum(axis=(0, 1)), moments.sum(axis=(0, 1))
     if np.linalg.cond(gram) > 1e12:
         reason = "the out-of-patch samples do not cover enough of the revolution"
         return _failed(reason, int(idx.size), revolutions)
     # least squares from the normal equations: (3 coefficients, 3 axes), the offset-free (gravity) fit
     full = np.linalg.solve(gram, moment)
-    jack = np.stack([np.linalg.solve(gram - grams[k], moment - moments[k]) for k in range(BLOCKS)])
+    block_grams, block_moments = grams.sum(axis=1), moments.sum(axis=1)
+    jack = np.stack(
+        [np.linalg.solve(gram - block_grams[k], moment - block_moments[k]) for k in range(BLOCKS)]
+    )
     # jackknife covariance of each axis's three coefficients
     dev = jack - jack.mean(axis=0)
     cov = (BLOCKS - 1) / BLOCKS * np.einsum("kia,kja->aij", dev, dev)  # (axes, 3, 3)
+    weights_cov = cov + _arc_covariance(grams, moments, full)
     prior = params.offset_prior_g**2
     coef = np.empty((3, 3))
     coef_sd = np.empty((3, 3))
     for axis in range(3):
-        beta, sigma = full[:, axis], cov[axis]
+        beta, sigma = full[:, axis], weights_cov[axis]
         # the datasheet's prior "offset ≈ 0 ± offset_prior_g" as a pseudo-measurement of b
         for variance in (prior, 0.0):
             gain = sigma[:, 2] / (sigma[2, 2] + variance)
@@ -253,6 +271,28 @@ def estimate_calibration(
         revolutions,
     )
     return _checked(calibration, params)
+
+
+def _arc_covariance(grams: np.ndarray, moments: np.ndarray, full: np.ndarray) -> np.ndarray:
+    """Per axis, the covariance of the gravity fit's coefficients across the nested arcs.
+
+    The fit is repeated without the band nearest the patch, then without the two nearest, …;
+    where the out-of-patch signal is what the model says, the fits agree within their noise.
+    A signal the same in every revolution (the belt's free vibrations rung at every exit, a
+    lateral deflection carried by a constant Fy, a liner not quite a circle) moves them by more,
+    and the jackknife over revolutions cannot see it; their spread is its size. Arcs too narrow
+    to separate the three regressors are left out.
+    """
+    per_arc = grams.sum(axis=0), moments.sum(axis=0)  # (arcs, 3, 3)
+    fits = [full]
+    for start in range(1, per_arc[0].shape[0]):
+        g, mo = per_arc[0][start:].sum(axis=0), per_arc[1][start:].sum(axis=0)
+        if np.linalg.cond(g) < 1e10:
+            fits.append(np.linalg.solve(g, mo))
+    if len(fits) < 2:
+        return np.zeros((3, 3, 3))
+    dev = np.stack(fits) - np.mean(fits, axis=0)
+    return np.einsum("kia,kja->aij", dev, dev) / (len(fits) - 1)
 
 
 def _checked(c: SensorCalibration, params: CalibrationParams) -> SensorCalibration:
