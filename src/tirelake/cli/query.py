@@ -2,7 +2,8 @@
 
 The views are those of ``tirelake.lake.catalog``: ``runs`` (quarantined runs and their reasons
 included), ``campaigns``, ``signals`` and ``forces`` over committed runs, later ``revolutions``;
-``<table>_all`` for every file. Reads only; exit 2 for a bad query or a missing lake.
+``<table>_all`` for every file. Reads only the lake (``lake.catalog``: a locked connection, reading
+statements only); exit 2 for a bad or writing query, a damaged part or a missing lake.
 
 Also runnable as ``python -m tirelake.cli.query``.
 """
@@ -23,7 +24,8 @@ from tirelake.lake.location import Lake, lake_exists, resolve_lake
 HELP = (
     "Run SQL over the lake's DuckDB views: runs, campaigns, signals, forces (committed runs only; "
     "<table>_all for every file) and later revolutions. "
-    "Reads LAKE (default: params.yaml ingest.lake); writes nothing."
+    "Reads LAKE (default: params.yaml ingest.lake) and nothing else; writes nothing: "
+    "statements other than SELECT/WITH/DESCRIBE/SHOW/EXPLAIN are refused."
 )
 
 
@@ -37,7 +39,7 @@ def run_query(sql: str, lake: Lake) -> pl.DataFrame | None:
     """The query's result as a polars frame; BadInputError for SQL DuckDB refuses."""
     import duckdb
 
-    from tirelake.lake.catalog import connect, views
+    from tirelake.lake.catalog import PART_FILE, DamagedPartError, connect, read_only, views
 
     if not lake_exists(lake):
         raise BadInputError(
@@ -45,10 +47,12 @@ def run_query(sql: str, lake: Lake) -> pl.DataFrame | None:
         )
     con = connect(lake)
     try:
-        relation = con.sql(sql)  # None for statements without a result
+        relation = read_only(con, sql)  # None for statements without a result
         return relation.pl() if relation is not None else None
     except duckdb.Error as exc:
         first = str(exc).strip().splitlines()[0]
+        if PART_FILE in first:
+            raise DamagedPartError(f"the query met a part it cannot read: {first}") from None
         raise BadInputError(f"the query failed: {first} (views: {', '.join(views(con))})") from None
     finally:
         con.close()

@@ -9,6 +9,14 @@ every file, committed or not, for debugging an interrupted ingest.
 
 The partition keys are typed VARCHAR / DATE / VARCHAR, exactly as polars reads them.
 
+**Read-only and lake-only.** Once the views exist the connection is locked (``lock``): DuckDB's
+external access is limited to the lake's own folder, extensions are neither installed nor
+loaded, and the configuration cannot be changed back. ``read_only`` then runs only statements
+that read (SELECT, with WITH / DESCRIBE / SHOW / SUMMARIZE, and EXPLAIN): ``COPY … TO`` (which
+could overwrite a part inside the lake), ``ATTACH``, ``CREATE``, ``INSTALL``, ``SET`` are refused
+with a sentence before anything runs. A part DuckDB cannot read (truncated, not Parquet) is a
+``DamagedPartError`` naming the file.
+
 On object storage (an ``s3://`` lake) nothing is downloaded at run time: DuckDB's ``httpfs``
 extension is not used (autoloading and autoinstalling extensions are switched off). Each view
 reads an Arrow dataset of the table's parts, built from one listing of the lake (object sizes
@@ -30,6 +38,7 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
+from tirelake.errors import BadInputError
 from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.lake.schemas import ARROW_KEY_TYPES, DUCKDB_KEY_TYPES, PART_FILE, RUNS, TABLES, TableSpec
 
@@ -114,11 +123,66 @@ def _raw_view_sql(lake: Path, name: str, keys: list[str], columns: list[str] | N
     return f"SELECT {select} FROM {source}"
 
 
+READING_STATEMENTS = frozenset({duckdb.StatementType.SELECT, duckdb.StatementType.EXPLAIN})
+
+
+class DamagedPartError(BadInputError):
+    """A part of the lake DuckDB cannot read: the file is named, the lake is not touched."""
+
+
+class WritingQueryError(BadInputError):
+    """A query that would write, attach, install or reconfigure: refused before it runs."""
+
+
 def connect(lake: str | Lake) -> duckdb.DuckDBPyConnection:
-    """An in-memory DuckDB connection with one view per lake table (empty, typed, if it has no files)."""
+    """An in-memory, locked DuckDB connection with one view per lake table (empty, typed, if it has no files).
+
+    ``DamagedPartError`` where a part cannot be read while the views are made.
+    """
     lake = as_lake(lake)
-    if isinstance(lake, S3Lake):
-        return _connect_object_store(lake)
+    try:
+        con = _connect_object_store(lake) if isinstance(lake, S3Lake) else _connect_folder(lake)
+    except duckdb.Error as exc:
+        raise _damaged(exc, lake) from None
+    lock(con, lake)
+    return con
+
+
+def lock(con: duckdb.DuckDBPyConnection, lake: Lake) -> None:
+    """No file outside the lake, no extension, no change of configuration from here on."""
+    root = lake.url if isinstance(lake, S3Lake) else str(lake)
+    con.execute(f"SET allowed_directories = [{_quote(root.rstrip('/') + '/')}]")
+    con.execute("SET enable_external_access = false")
+    con.execute("SET autoinstall_known_extensions = false")
+    con.execute("SET autoload_known_extensions = false")
+    con.execute("SET lock_configuration = true")
+
+
+def read_only(con: duckdb.DuckDBPyConnection, sql: str) -> duckdb.DuckDBPyRelation | None:
+    """The last statement's result; ``WritingQueryError`` if any statement is not a reading one."""
+    statements = con.extract_statements(sql)
+    refused = [s for s in statements if s.type not in READING_STATEMENTS]
+    if refused:
+        kind = str(refused[0].type).rsplit(".", 1)[-1]
+        raise WritingQueryError(
+            f"the query contains a {kind} statement; `tirelake query` only reads the lake "
+            "(SELECT, WITH, DESCRIBE, SHOW, SUMMARIZE, EXPLAIN)"
+        )
+    return con.sql(sql) if statements else None
+
+
+def _damaged(exc: duckdb.Error, lake: Lake) -> BadInputError:
+    first = str(exc).strip().splitlines()[0]
+    path = next((w.strip("'\"") for w in first.split() if PART_FILE in w), None)
+    if path is None:
+        return BadInputError(f"the lake {lake} cannot be read: {first}")
+    return DamagedPartError(
+        f"the lake's part {path} cannot be read ({first}); re-ingest its run from the campaign "
+        "folder (`tirelake ingest CAMPAIGN_DIR --lake …`) or remove it"
+    )
+
+
+def _connect_folder(lake: Path) -> duckdb.DuckDBPyConnection:
     con = duckdb.connect(":memory:")
     declared: dict[str, TableSpec] = dict(TABLES)
     for name, spec in declared.items():
