@@ -9,6 +9,7 @@ set-up. Unknown keys are kept as metadata and written back unchanged.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from tirelake.errors import RawFormatError
 FORMAT_ID = "intelligent-tire-campaign/1"
 
 # (dotted key, type, check, what the check means) for every key the product relies on.
-_POSITIVE = (lambda v: v > 0, "must be a positive number")
+_POSITIVE = (lambda v: math.isfinite(v) and v > 0, "must be a positive, finite number")  # .inf is no rate
 _REQUIRED: list[tuple[str, type | tuple[type, ...], Any]] = [
     ("format", str, (lambda v: v == FORMAT_ID, f"must be '{FORMAT_ID}'")),
     ("campaign_id", str, (lambda v: bool(v.strip()), "must not be empty")),

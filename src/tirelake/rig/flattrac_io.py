@@ -1,7 +1,9 @@
 """``<run_id>.dat``: the MTS Flat-Trac export (tab-separated ASCII, SAE signs, its own clock).
 
 Line 1 holds the channel names, line 2 their units, then one row per sample. The reader checks
-both header lines against the contract and reports the first unparsable row by its line number.
+both header lines against the contract and reports the first unparsable row by its line number
+in the file. Blank lines (an editor's, a copy's; trailing or inside) hold no sample and are
+skipped; ``±inf`` is read as NaN, a fault the ingest flags per sample like any NaN.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import io
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,7 +83,7 @@ _NUMBER = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$|^\s*[-+]?(n
 def _first_bad_line(text: str, n_columns: int) -> tuple[int, str]:
     """Only called when the fast parser failed: find the line to name in the message."""
     for line_no, line in enumerate(text.splitlines()[2:], start=3):
-        if not line.strip():
+        if not line.strip(" \r"):  # blank (skipped); a line of tabs is a row of empty fields
             continue
         fields = line.rstrip("\r\n").split("\t")
         if len(fields) != n_columns:
@@ -89,6 +92,23 @@ def _first_bad_line(text: str, n_columns: int) -> tuple[int, str]:
             if not _NUMBER.match(value):
                 return line_no, f"value '{value}' of channel {name} is not a number"
     return 0, ""
+
+
+_BLANK_LINE = re.compile(rb"(?m)^[ \r]*$")
+
+
+def _without_blank_lines(body: bytes) -> tuple[bytes, Callable[[int], int]]:
+    """The rows without blank (empty or space-only) lines, and each row's line number in the file.
+
+    An editor or a copy can leave blank lines, trailing or inside; they hold no sample. A line of
+    tabs is not blank: it is a row with empty fields, and refused as one.
+    """
+    if _BLANK_LINE.search(body[:-1] if body.endswith(b"\n") else body) is None:  # the usual case
+        return body, lambda row: row + 3
+    lines = body.split(b"\n")
+    kept = [i for i, line in enumerate(lines) if line.strip(b" \r")]
+    numbers = np.asarray(kept, dtype=np.int64) + 3
+    return b"\n".join(lines[i] for i in kept) + b"\n", lambda row: int(numbers[row])
 
 
 def read_flattrac_dat(path: str | Path, expected_rate_hz: float | None = None) -> FlatTracRecording:
@@ -133,12 +153,12 @@ def read_flattrac_dat(path: str | Path, expected_rate_hz: float | None = None) -
             )
     if len(raw) - len(head) < 4096 and sum(1 for ln in raw[len(head) :].splitlines() if ln.strip()) < 2:
         raise RawFormatError(path, "holds fewer than two samples", where="line 3")
+    body, line_of = _without_blank_lines(raw[len(head) :])
     try:
         frame = pl.read_csv(
-            io.BytesIO(raw),
+            io.BytesIO(body),
             separator="\t",
             has_header=False,
-            skip_rows=2,
             new_columns=expected,
             schema_overrides={name: pl.Float64 for name in expected},
             truncate_ragged_lines=False,
@@ -156,12 +176,15 @@ def read_flattrac_dat(path: str | Path, expected_rate_hz: float | None = None) -
     steps = np.diff(et)
     if np.any(~np.isfinite(et)):
         bad = int(np.flatnonzero(~np.isfinite(et))[0])
-        raise RawFormatError(path, "ET is not a finite number", where=f"line {bad + 3}")
+        raise RawFormatError(path, "ET is not a finite number", where=f"line {line_of(bad)}")
     if np.any(steps <= 0):
         bad = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise RawFormatError(
-            path, "ET does not increase (rows out of order or repeated)", where=f"line {bad + 3}"
+            path, "ET does not increase (rows out of order or repeated)", where=f"line {line_of(bad)}"
         )
+    for name, values in channels.items():
+        if np.isinf(values).any():  # ±inf is not a measurement: a fault, flagged like NaN
+            channels[name] = np.where(np.isinf(values), np.nan, values)
     recording = FlatTracRecording(channels)
     rate = recording.sample_rate_hz
     if expected_rate_hz is not None and not math.isclose(rate, expected_rate_hz, rel_tol=1e-3):

@@ -2,7 +2,8 @@
 
 One group ``tire`` with the channels ``ax ay az`` (g), ``encoder`` (counts), ``index`` and
 ``sync`` (V), all of one length and one rate. The reader checks the contract and names the file
-and the channel that break it; the ingest turns that message into a quarantine reason.
+and the channel that break it; the ingest turns that message into a quarantine reason. ``±inf``
+in a float channel is read as NaN: not a reading but a fault, which the ingest flags per sample.
 """
 
 from __future__ import annotations
@@ -162,7 +163,10 @@ def read_daq_tdms(path: str | Path, expected_rate_hz: float | None = None) -> Da
                 "the file is truncated",
                 where=f"channel '{name}'",
             )
-        data[name] = values.astype(dtype, copy=False)
+        values = values.astype(dtype, copy=False)
+        if values.dtype.kind == "f" and np.isinf(values).any():
+            values = np.where(np.isinf(values), np.nan, values).astype(dtype)  # not a reading: a fault
+        data[name] = values
     lengths = {name: values.shape[0] for name, values in data.items()}
     if len(set(lengths.values())) > 1:
         detail = ", ".join(f"{name} {n}" for name, n in lengths.items())
