@@ -176,3 +176,35 @@ def test_copying_a_campaign_folder_elsewhere_does_not_reingest(tiny, lake, tmp_p
     ingest_campaign(tiny, lake)
     moved = Path(shutil.copytree(tiny, tmp_path / "moved"))
     assert {o.action for o in ingest_campaign(moved, lake).outcomes} == {"skipped"}
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:64])
+
+
+def test_a_damaged_runs_part_never_costs_the_data_of_a_run_whose_raw_files_are_gone(tiny, lake):
+    """Issue 20, item 1: repair read an unreadable runs table as empty and deleted every run's data."""
+    ingest_campaign(tiny, lake)
+    gone, kept = "DR-060-01", "FR-060-01"
+    day_of = {r["run"]: r["day"] for r in scan_table(lake, "runs").collect().iter_rows(named=True)}
+    keys = {"campaign": "fixture-campaign", "day": day_of[gone], "run": gone}
+    data_before = {t: store.part_path(lake, t, keys).read_bytes() for t in ("signals", "forces")}
+    # the run's raw files and plan row leave the campaign folder (the docs: its lake data stays) …
+    for path in tiny.rglob(f"{gone}.*"):
+        path.unlink()
+    plan = tiny / "test_plan.csv"
+    plan.write_text("".join(line for line in plan.read_text().splitlines(True) if gone not in line))
+    # … and its runs part, and that of a run still in the folder, are damaged
+    _truncate(store.part_path(lake, "runs", keys))
+    kept_keys = {"campaign": "fixture-campaign", "day": day_of[kept], "run": kept}
+    _truncate(store.part_path(lake, "runs", kept_keys))
+    summary = ingest_campaign(tiny, lake)
+    for table, data in data_before.items():
+        assert store.part_path(lake, table, keys).read_bytes() == data, table  # never deleted
+    notes = [n for n in summary.notes if "cannot be read" in n.problem]
+    assert len(notes) == 2 and any(f"run={gone}" in n.where for n in notes)
+    assert all("data is kept" in n.problem for n in notes)
+    # the run still in the folder is rebuilt from its raw files, its data visible again
+    assert {o.run: o.action for o in summary.outcomes}[kept] in ("ingested", "replaced")
+    assert store.read_part(lake, "runs", kept_keys).column("status")[0].as_py() == "ingested"
+    assert scan_table(lake, "signals", runs=kept).collect().height > 0

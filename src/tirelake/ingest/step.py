@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import polars as pl
 import pyarrow as pa
 
 from tirelake.ingest.discover import CampaignNote, CampaignScan, RunJob, scan_campaign
@@ -44,7 +43,6 @@ from tirelake.ingest.run import (
 )
 from tirelake.lake import store
 from tirelake.lake.location import Lake, as_lake
-from tirelake.lake.scan import scan_raw
 from tirelake.lake.schemas import CAMPAIGNS, INGESTED, UNLABELLED, conform
 from tirelake.rig.campaign import CampaignSpec
 
@@ -138,8 +136,16 @@ class IngestSummary:
 class IngestSession:
     """One ingest of one campaign into one lake: holds the campaign's lock until ``finish``."""
 
-    def __init__(self, scan: CampaignScan, ctx: IngestContext, stack: contextlib.ExitStack, repaired: int):
+    def __init__(
+        self,
+        scan: CampaignScan,
+        ctx: IngestContext,
+        stack: contextlib.ExitStack,
+        repaired: int,
+        damage: list[CampaignNote] | None = None,
+    ):
         self.scan = scan
+        self.damage = damage or []
         self.ctx = ctx
         self._stack = stack
         self.repaired = repaired
@@ -166,7 +172,7 @@ class IngestSession:
             self.ctx.campaign_dir,
             self.ctx.lake,
             ordered,
-            list(self.scan.notes),
+            [*self.scan.notes, *self.damage],
             self.repaired,
             time.perf_counter() - self._started,
         )
@@ -188,14 +194,14 @@ def open_session(
     stack = contextlib.ExitStack()
     try:
         stack.enter_context(store.campaign_lock(lake, scan.spec.campaign_id))
-        repaired = repair(lake, scan.spec.campaign_id)
+        repaired, damage = repair(lake, scan.spec.campaign_id)
         sha = campaign_sha256(scan.spec)
         write_campaign_row(lake, scan.spec, sha)
         ctx = IngestContext(lake, campaign_dir, scan.spec, params or IngestParams(), sha)
     except BaseException:
         stack.close()
         raise
-    return IngestSession(scan, ctx, stack, repaired)
+    return IngestSession(scan, ctx, stack, repaired, damage)
 
 
 def ingest_campaign(
@@ -232,19 +238,38 @@ def ingest_campaign(
     return summary
 
 
-def repair(lake: Lake, campaign: str) -> int:
-    """Remove what an interrupted ingest of this campaign left: temp files, uncommitted partitions."""
+def repair(lake: Lake, campaign: str) -> tuple[int, list[CampaignNote]]:
+    """Remove what an interrupted ingest of this campaign left: temp files, uncommitted partitions.
+
+    A run's signals and forces are uncommitted when its runs part is missing or says so. A runs
+    part that cannot be read says nothing: that run's data is kept (it may be all the lab has of
+    it, its raw files gone), and a note names the damaged file; if the run is still in the
+    campaign folder, this ingest rebuilds it. Returns the parts removed and the notes.
+    """
     removed = store.remove_temp_files(lake, campaign)
-    try:
-        runs = scan_raw(lake, "runs", campaign).select("day", "run", "status").collect()
-    except Exception:
-        runs = pl.DataFrame(schema={"day": pl.Date, "run": pl.String, "status": pl.String})
-    status = {(d.isoformat(), r): s for d, r, s in runs.iter_rows()}
+    status: dict[tuple[str, str], str | None] = {}
+    unreadable: set[tuple[str, str]] = set()
+    notes: list[CampaignNote] = []
+    for keys in store.list_partitions(lake, "runs", campaign):
+        key = (keys["day"], keys["run"])
+        try:
+            part = store.read_part(lake, "runs", keys)
+        except Exception as exc:  # truncated, not Parquet: pyarrow raises several types
+            problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            where = "/".join(store.part_parts("runs", keys))
+            notes.append(CampaignNote(where, f"cannot be read ({problem}); run {key[1]}'s data is kept"))
+            unreadable.add(key)
+            continue
+        if part is not None and part.num_rows:
+            status[key] = part.column("status")[0].as_py()
     for table, visible in (("signals", (INGESTED, UNLABELLED)), ("forces", (INGESTED,))):
         for keys in store.list_partitions(lake, table, campaign):
-            if status.get((keys["day"], keys["run"])) not in visible and store.remove_part(lake, table, keys):
+            key = (keys["day"], keys["run"])
+            if key in unreadable:
+                continue
+            if status.get(key) not in visible and store.remove_part(lake, table, keys):
                 removed += 1
-    return removed
+    return removed, notes
 
 
 def campaign_table(spec: CampaignSpec, sha: str) -> pa.Table:
