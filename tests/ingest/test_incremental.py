@@ -208,3 +208,20 @@ def test_a_damaged_runs_part_never_costs_the_data_of_a_run_whose_raw_files_are_g
     assert {o.run: o.action for o in summary.outcomes}[kept] in ("ingested", "replaced")
     assert store.read_part(lake, "runs", kept_keys).column("status")[0].as_py() == "ingested"
     assert scan_table(lake, "signals", runs=kept).collect().height > 0
+
+
+def test_a_rerun_rebuilds_a_part_with_flipped_bytes_instead_of_skipping_it(tiny, lake):
+    from tirelake.lake.verify import verify_lake
+
+    ingest_campaign(tiny, lake)
+    signals = next(lake.glob("signals/*/*/run=FR-060-01/part-0.parquet"))
+    clean = signals.read_bytes()
+    flipped = bytearray(clean)
+    flipped[len(clean) // 2] ^= 0xFF  # same size: the size check alone kept it
+    signals.write_bytes(bytes(flipped))
+    assert not verify_lake(lake).clean
+    summary = ingest_campaign(tiny, lake)
+    actions = {o.run: o.action for o in summary.outcomes}
+    assert actions["FR-060-01"] == "replaced" and actions["DR-060-01"] == "skipped"
+    assert signals.read_bytes() == clean  # rebuilt from the raw files, byte for byte
+    assert verify_lake(lake).clean

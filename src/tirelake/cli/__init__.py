@@ -16,7 +16,17 @@ from tirelake.config import quiet_telemetry
 from tirelake.errors import TirelakeError
 
 # One module per sub-command (or group of closely related ones), in the order --help lists them.
-COMMAND_MODULES = ("simulate", "ingest", "query", "featurize", "train", "report", "estimate", "serve")
+COMMAND_MODULES = (
+    "simulate",
+    "ingest",
+    "query",
+    "verify",
+    "featurize",
+    "train",
+    "report",
+    "estimate",
+    "serve",
+)
 
 app = typer.Typer(
     name="tirelake",

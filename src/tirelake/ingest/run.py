@@ -44,7 +44,7 @@ from tirelake.ingest.validate import (
 )
 from tirelake.ingest.wheel_speed import check_wheel_speed
 from tirelake.lake import store
-from tirelake.lake.location import Lake
+from tirelake.lake.location import Lake, S3Lake
 from tirelake.lake.schemas import INGESTED, QUARANTINED, RUNS, UNLABELLED, check_table
 from tirelake.rig.campaign import CampaignSpec
 from tirelake.rig.flattrac_io import CHANNELS as DAT_CHANNELS
@@ -379,10 +379,18 @@ def _existing_row(lake: Lake, keys: dict[str, object]) -> dict[str, Any] | None:
 
 
 def _intact(lake: Lake, keys: dict[str, object], row: dict[str, Any]) -> bool:
-    """The partitions a commit record names are there, with the recorded sizes (and no others)."""
+    """The partitions a commit record names are there, with the recorded sizes and content hashes.
+
+    On a folder lake the hash is read through ``mmap`` from the page cache (the demo's 134 MB in
+    well under a second), so flipped bytes are found; on object storage the size is compared and
+    the store's own checksums guard the bytes (hashing would download the whole lake).
+    """
     for table in ("signals", "forces"):
         size = row.get(f"{table}_bytes")
         if store.part_size(lake, table, keys) != size:
+            return False
+        local = size is not None and not isinstance(lake, S3Lake)
+        if local and store.part_sha256(lake, table, keys) != row.get(f"{table}_sha256"):
             return False
     return True
 

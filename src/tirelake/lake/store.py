@@ -219,6 +219,15 @@ def part_size(lake: Lake, table: str, keys: Mapping[str, object]) -> int | None:
         return None
 
 
+def part_sha256(lake: Lake, table: str, keys: Mapping[str, object]) -> str | None:
+    """The content hash of a partition's file (what ``write_part`` returned), or None if it has none."""
+    if isinstance(lake, S3Lake):
+        body = objectstore.get_object(lake, part_parts(table, keys))
+        return None if body is None else hashlib.sha256(body).hexdigest()
+    path = part_path(lake, table, keys)
+    return sha256_file(path) if path.is_file() else None
+
+
 def read_part_metadata(lake: Lake, table: str, keys: Mapping[str, object]) -> dict[bytes, bytes] | None:
     """A partition file's key-value metadata (from its footer only), or None if it has no readable file."""
     if isinstance(lake, S3Lake):
