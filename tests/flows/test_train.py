@@ -138,9 +138,23 @@ def test_every_force_and_method_is_tracked_registered_and_reproducible(
         assert predictions.filter(pl.col("protocol") == "paper")["lo_n"].is_null().all()
 
 
-def test_a_lake_without_revolutions_is_a_clear_error(tmp_path: Path) -> None:
-    with pytest.raises(BadInputError, match=r"no revolutions table.*featurize"):
-        revolutions_for(tmp_path / "lake", None, 71)
+def test_a_lake_without_revolutions_says_which_step_is_missing(smoke_lake: Path, tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with pytest.raises(BadInputError, match=r"holds no runs; run `tirelake ingest"):
+        revolutions_for(tmp_path / "empty", None, 71)
+    ingested = tmp_path / "ingested"
+    shutil.copytree(smoke_lake, ingested, ignore=shutil.ignore_patterns("revolutions", "sensor_calibration"))
+    with pytest.raises(BadInputError, match=r"no revolutions table; run `tirelake featurize` first"):
+        revolutions_for(ingested, None, 71)
+    # every run quarantined: featurize ran and had nothing to do (issue 20: it said "run featurize")
+    for part in (ingested / "runs").rglob("part-0.parquet"):
+        table = pq.read_table(part)
+        i = table.schema.get_field_index("status")
+        pq.write_table(table.set_column(i, "status", pa.array(["quarantined"] * table.num_rows)), part)
+    with pytest.raises(BadInputError, match=r"no run of the lake can be featurized \(46 quarantined\)"):
+        revolutions_for(ingested, None, 71)
 
 
 def test_unknown_force_or_method(smoke_lake: Path) -> None:
@@ -186,7 +200,7 @@ def test_cli_bad_input_exits_2(tmp_path: Path) -> None:
         text=True,
         check=False,
     )
-    assert proc.returncode == 2 and "no revolutions table" in proc.stderr
+    assert proc.returncode == 2 and "holds no runs" in proc.stderr
 
 
 def test_a_champion_that_knows_how_far_to_trust_it_never_loses_to_an_older_model(mlflow_store: str) -> None:

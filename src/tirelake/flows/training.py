@@ -92,9 +92,30 @@ def _revolution_campaigns(lake: Lake) -> list[str]:
     return sorted(f.split("=", 1)[1] for f in folders if f.startswith("campaign="))
 
 
+def _no_revolutions(lake: Lake) -> str:
+    """Why the lake has nothing to train on, as the next step to take."""
+    from tirelake.lake.scan import scan_raw
+
+    try:
+        statuses = scan_raw(lake, "runs").select("status").collect()["status"].value_counts()
+    except Exception:  # an unreadable runs table: featurize says which part
+        statuses = pl.DataFrame({"status": [], "count": []})
+    counts = dict(zip(statuses["status"].to_list(), statuses["count"].to_list(), strict=True))
+    if not counts:
+        return f"{lake}: the lake holds no runs; run `tirelake ingest CAMPAIGN_DIR --lake {lake}` first"
+    usable = counts.get("ingested", 0) + counts.get("unlabelled", 0)
+    if not usable:
+        detail = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
+        return (
+            f"{lake}: no run of the lake can be featurized ({detail}); see why with "
+            '`tirelake query "SELECT day, run, status, reason FROM runs"`'
+        )
+    return f"{lake}: the lake has no revolutions table; run `tirelake featurize` first"
+
+
 def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> str:
     if not campaigns:
-        raise BadInputError(f"{lake}: the lake has no revolutions table; run `tirelake featurize` first")
+        raise BadInputError(_no_revolutions(lake))
     if campaign is None:
         if len(campaigns) > 1:
             raise BadInputError(
