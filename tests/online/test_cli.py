@@ -120,10 +120,29 @@ def test_estimate_exits_2_with_one_line_on_bad_input(
 def test_estimate_without_a_registered_champion_says_what_to_do(
     app, runner, raw_runs, mlflow_store, tmp_path
 ):
+    from mlflow.tracking import MlflowClient
+
+    MlflowClient(mlflow_store).search_experiments()  # a store that exists, with no model in it
     run = raw_runs("d1_fr_v090_step")
     result = runner.invoke(app, ["estimate", str(run.tdms), "--out", str(tmp_path / "e.parquet")])
     assert result.exit_code == 2
     assert "no Fx model at models:/tire-fx@champion" in result.output and "tirelake train" in result.output
+
+
+def test_estimate_outside_a_project_writes_nothing_where_it_runs(
+    app, runner, raw_runs, tmp_path, monkeypatch
+):
+    """Issue 20: it created ./mlflow.db in whatever folder it ran in, then said no model was found."""
+    run = raw_runs("d1_fr_v090_step")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.delenv("TIRELAKE_ROOT", raising=False)
+    result = runner.invoke(app, ["estimate", str(run.tdms), "--no-plot"])
+    assert result.exit_code == 2
+    assert f"no MLflow store at {elsewhere / 'mlflow.db'}" in result.output
+    assert list(elsewhere.iterdir()) == []
 
 
 def test_export_onnx_writes_checks_and_logs_the_champions(app, runner, champions, tmp_path):

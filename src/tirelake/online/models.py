@@ -25,6 +25,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -304,7 +305,15 @@ def load_models(
     """Load one model per force from MLflow (the store of ``tirelake.tracking``)."""
     from tirelake import tracking
 
-    tracking.setup()
+    store = tracking.setup()
+    uris = [(overrides or {}).get(f) or model_uri(template, f) for f in forces]
+    local = Path(store.removeprefix("sqlite:///")) if store.startswith("sqlite:///") else None
+    if local is not None and not local.exists() and all(u.startswith(("models:/", "runs:/")) for u in uris):
+        # MLflow would create an empty store there (an mlflow.db in whatever folder this runs in)
+        raise BadInputError(
+            f"no MLflow store at {local}: train and register models first (`make demo` or "
+            "`tirelake train`) in this project, or point MLFLOW_TRACKING_URI at the lab's store"
+        )
     models = []
     for force in forces:
         if force not in FORCES:
