@@ -45,6 +45,20 @@ def test_ingest_lists_quarantined_runs_and_still_succeeds(app, runner, tiny, lak
     assert strict.exit_code == 2
 
 
+@pytest.mark.parametrize("bad_id", ["FR 060 02", "FR-060-0ü"])
+def test_a_plan_row_whose_run_id_cannot_be_a_run_fails_strict(app, runner, tiny, lake, bad_id):
+    """Issue 20: such a row became a note only, absent from runs, and --strict still exited 0."""
+    plan = tiny / "test_plan.csv"
+    lines = plan.read_text(encoding="utf-8").splitlines()
+    lines.append(lines[1].replace(lines[1].split(",")[0], bad_id, 1))
+    plan.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    result = runner.invoke(app, ["ingest", str(tiny), "--lake", str(lake)])
+    assert result.exit_code == 0, result.output  # the other runs are ingested
+    assert "test_plan.csv, line" in result.output and "is not of the form" in result.output
+    strict = runner.invoke(app, ["ingest", str(tiny), "--lake", str(lake), "--strict"])
+    assert strict.exit_code == 2
+
+
 def test_ingest_of_a_missing_folder_exits_2(app, runner, tmp_path):
     result = runner.invoke(app, ["ingest", str(tmp_path / "nowhere"), "--lake", str(tmp_path / "lake")])
     assert result.exit_code == 2

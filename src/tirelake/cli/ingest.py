@@ -3,7 +3,8 @@
 Calls the same ``tirelake.ingest.ingest_campaign`` the Prefect flow's tasks are made of, prints
 the summary, and exits 0 even when runs were quarantined (they are in the runs table with their
 reason); 2 on bad input (no campaign folder, no campaign.yaml, a read-only lake); 1 if a run
-failed with an internal error. ``--strict`` also exits 2 when any run is not cleanly ingested.
+failed with an internal error. ``--strict`` also exits 2 when any run is not cleanly ingested, or
+a plan row could not become a run, or a stored part is damaged (the notes that say so).
 
 Also runnable as ``python -m tirelake.cli.ingest``.
 """
@@ -51,7 +52,12 @@ def ingest_command(
         Path | None, typer.Option("--summary-json", help="Also write the summary as JSON here.")
     ] = None,
     strict: Annotated[
-        bool, typer.Option("--strict", help="Exit 2 if any run is quarantined, unlabelled or kept.")
+        bool,
+        typer.Option(
+            "--strict",
+            help="Exit 2 if any run is quarantined, unlabelled or kept, a plan row is no run, "
+            "or a stored part is damaged.",
+        ),
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the one-line summary.")] = False,
 ) -> None:
@@ -86,7 +92,8 @@ def ingest_command(
     print_summary(console, summary, quiet)
     if summary.exit_code:
         raise typer.Exit(summary.exit_code)
-    if strict and any(o.status != "ingested" or o.action == "kept" for o in summary.outcomes):
+    unclean = any(o.status != "ingested" or o.action == "kept" for o in summary.outcomes)
+    if strict and (unclean or any(n.lost for n in summary.notes)):
         raise typer.Exit(2)
 
 

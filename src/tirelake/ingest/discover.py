@@ -51,8 +51,16 @@ class RunJob:
 
 @dataclass(frozen=True)
 class CampaignNote:
+    """Something of the campaign folder or the lake no run's outcome can carry.
+
+    ``lost``: a planned run or stored data is not in the lake as it should be (a plan row that
+    cannot become a run, a damaged part), which ``ingest --strict`` refuses; an ignored stray file
+    is not.
+    """
+
     where: str
     problem: str
+    lost: bool = False
 
 
 @dataclass(frozen=True)
@@ -198,7 +206,7 @@ def scan_campaign(folder: Path) -> CampaignScan:
     for problem in plan.problems:
         text = f"test_plan.csv, line {problem.line}: {problem.problem}"
         if problem.run_id is None:
-            notes.append(CampaignNote(f"test_plan.csv, line {problem.line}", problem.problem))
+            notes.append(CampaignNote(f"test_plan.csv, line {problem.line}", problem.problem, lost=True))
             continue
         problem_runs.setdefault(problem.run_id, []).append(text)
     for run, texts in problem_runs.items():
@@ -215,7 +223,7 @@ def scan_campaign(folder: Path) -> CampaignScan:
             "correct test_plan.csv so that the run has exactly one valid row and run the ingest again",
         )
         if not places:
-            notes.append(CampaignNote(f"run {run}", reason))
+            notes.append(CampaignNote(f"run {run}", reason, lost=True))
         for day in sorted(places):
             add(day, run, None, reason)
 

@@ -257,7 +257,9 @@ def repair(lake: Lake, campaign: str) -> tuple[int, list[CampaignNote]]:
         except Exception as exc:  # truncated, not Parquet: pyarrow raises several types
             problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             where = "/".join(store.part_parts("runs", keys))
-            notes.append(CampaignNote(where, f"cannot be read ({problem}); run {key[1]}'s data is kept"))
+            notes.append(
+                CampaignNote(where, f"cannot be read ({problem}); run {key[1]}'s data is kept", lost=True)
+            )
             unreadable.add(key)
             continue
         if part is not None and part.num_rows:
