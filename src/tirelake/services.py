@@ -547,6 +547,19 @@ def stop(s: Settings, only: Iterable[str] | None = None, echo: Callable[[str], N
     return stopped
 
 
+def _as_started(s: Settings, name: str, record: Record) -> Settings:
+    """The settings with the port the service was started on (``serve --prefect-port …``), from its record."""
+    from dataclasses import replace
+    from urllib.parse import urlparse
+
+    port = urlparse(record.url).port
+    if port is None:
+        return s
+    if name in ("prefect", "serve"):
+        return replace(s, prefect_port=port)
+    return replace(s, mlflow_port=port) if name == "mlflow" else s
+
+
 def status(s: Settings, only: Iterable[str] | None = None) -> list[Status]:
     """Each service: its pid, whether that process is still ours and alive, whether it answers."""
     out = []
@@ -554,13 +567,14 @@ def status(s: Settings, only: Iterable[str] | None = None) -> list[Status]:
         record = read_record(s, name)
         proc = record.process() if record else None
         running = proc is not None
+        where = _as_started(s, name, record) if running and record else s
         out.append(
             Status(
                 name=name,
                 pid=record.pid if record else None,
                 running=running,
-                healthy=running and healthy(s, name),
-                url=s.url(name),
+                healthy=running and healthy(where, name),
+                url=where.url(name),
                 log=str(s.log(name)),
                 note="" if running or record is None else "stale pid file",
             )

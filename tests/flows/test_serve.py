@@ -96,6 +96,39 @@ def test_stop_stops_only_the_process_its_pid_file_names(tmp_path: Path) -> None:
             sleeper.wait()
 
 
+def test_status_probes_the_port_a_service_was_started_on(tmp_path: Path) -> None:
+    """Issue 20: `tirelake status` probed 5000 (4200) even when serve had started MLflow elsewhere."""
+    import http.server
+    import threading
+
+    class Health(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # the http.server API
+            body = b"OK" if self.path == "/health" else b""
+            self.send_response(200 if body else 404)
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.HTTPServer(("127.0.0.1", 0), Health)
+    port = server.server_address[1]
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        s = services.settings(tmp_path)  # the default port, not the one started on
+        assert s.mlflow_port != port
+        created = psutil.Process(sleeper.pid).create_time()
+        record = services.Record("mlflow", sleeper.pid, created, f"http://127.0.0.1:{port}", "", [], "")
+        services._write_record(s, record)
+        (state,) = services.status(s, ["mlflow"])
+        assert state.running and state.healthy and state.url == f"http://127.0.0.1:{port}"
+    finally:
+        server.shutdown()
+        sleeper.kill()
+        sleeper.wait()
+
+
 def test_a_taken_port_is_named_and_nothing_starts(tmp_path: Path) -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
