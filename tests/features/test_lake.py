@@ -94,6 +94,24 @@ def test_partitions_of_runs_no_longer_in_the_lake_are_removed(lake: Path) -> Non
     assert summary.actions()["removed"] == 1 and not ghost.exists()
 
 
+def test_a_damaged_signals_part_fails_its_run_by_name(lake: Path, tmp_path: Path) -> None:
+    """Issue 20: featurize said "internal error ComputeError" with no file for a truncated part."""
+    import shutil
+
+    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
+
+    copy = Path(shutil.copytree(lake, tmp_path / "lake"))
+    part = next(copy.glob(f"signals/*/*/run={RUNS[0]}/part-0.parquet"))
+    part.write_bytes(part.read_bytes()[:200])
+    (name,) = lake_campaigns(copy)
+    summary = featurize_campaign(copy, name, FeatureParams(), force=True)
+    by_run = {r.run: r for r in summary.results}
+    failed = by_run[RUNS[0]]
+    assert failed.action == "failed" and not failed.internal
+    assert str(part.relative_to(copy)) in failed.reason and "tirelake verify" in failed.reason
+    assert all(by_run[r].action == "featurized" for r in RUNS[1:])
+
+
 def _cli() -> typer.Typer:
     from tirelake.cli import featurize
 

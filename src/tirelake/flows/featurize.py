@@ -266,13 +266,29 @@ def plan_runs(lake: Lake, campaign: str) -> list[RunJob]:
     return jobs
 
 
+def _collect_part(lake: Lake, job: RunJob, table: str, columns: list[str]) -> pl.DataFrame:
+    """One run's columns of a table; a part polars cannot read is named (not "ComputeError")."""
+    try:
+        return scan_table(
+            lake, table, campaign=job.campaign, days=job.day, runs=job.run, columns=columns
+        ).collect()
+    except TirelakeError:
+        raise
+    except Exception as exc:  # polars raises ComputeError / OSError / … for a damaged file
+        part = "/".join(store.part_parts(table, job.keys))
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise FeatureError(
+            f"campaign {job.campaign}, run {job.run} ({job.day}): the lake's part {part} cannot be read "
+            f"({first}); `tirelake verify` checks the lake, `tirelake ingest` rebuilds the run"
+        ) from None
+
+
 def load_run(lake: Lake, job: RunJob) -> tuple[RunSignals, RunForces | None, RunInfo]:
     """A committed run's arrays from the lake (nulls become NaN for the numeric core)."""
     c = job.campaign_row
-    signals = scan_table(
-        lake, "signals", campaign=job.campaign, days=job.day, runs=job.run,
-        columns=["sample", "ax_g", "ay_g", "az_g", "encoder", "index", "quality"],
-    ).collect()  # fmt: skip
+    signals = _collect_part(
+        lake, job, "signals", ["sample", "ax_g", "ay_g", "az_g", "encoder", "index", "quality"]
+    )
     if signals.height == 0:
         raise FeatureError(
             f"campaign {job.campaign}, run {job.run} ({job.day}): the lake holds no signals for it"
@@ -292,14 +308,7 @@ def load_run(lake: Lake, job: RunJob) -> tuple[RunSignals, RunForces | None, Run
     )
     forces = None
     if job.status == INGESTED:
-        frame = scan_table(
-            lake,
-            "forces",
-            campaign=job.campaign,
-            days=job.day,
-            runs=job.run,
-            columns=["t_s", *FORCE_CHANNELS],
-        ).collect()
+        frame = _collect_part(lake, job, "forces", ["t_s", *FORCE_CHANNELS])
         if frame.height >= 2:
             frame = frame.sort("t_s")
             forces = RunForces(
