@@ -62,9 +62,18 @@ DEFAULTS: dict[str, Any] = {
 
 
 def quiet_telemetry() -> None:
-    """Set the telemetry switches unless the user set them otherwise."""
+    """Set the telemetry switches unless the user set them otherwise; keep Prefect's home in the project.
+
+    Prefect writes its home (``~/.prefect``: profiles, an ephemeral server's database) on first
+    use. On a machine that has none yet, a ``tirelake`` command would create it outside the
+    project and the folders it was given; there it goes to ``<project>/.prefect/local`` instead.
+    A ``~/.prefect`` that exists is the user's own Prefect set-up (a profile naming the lab's
+    server): it is used as before.
+    """
     for key, value in TELEMETRY_OFF.items():
         os.environ.setdefault(key, value)
+    if "PREFECT_HOME" not in os.environ and not (Path.home() / ".prefect").exists():
+        os.environ["PREFECT_HOME"] = str(project_root() / ".prefect" / "local")
 
 
 def project_root(start: Path | None = None) -> Path:

@@ -112,6 +112,27 @@ def test_a_damaged_signals_part_fails_its_run_by_name(lake: Path, tmp_path: Path
     assert all(by_run[r].action == "featurized" for r in RUNS[1:])
 
 
+def test_featurize_writes_nothing_in_a_fresh_home(lake: Path, tmp_path: Path) -> None:
+    """Issue 20: featurize created ``~/.prefect`` — outside the project and the folders it was given."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    copy = Path(shutil.copytree(lake, tmp_path / "lake"))
+    home, project = tmp_path / "home", tmp_path / "project"
+    home.mkdir()
+    project.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env.update(HOME=str(home), TIRELAKE_ROOT=str(project))
+    proc = subprocess.run(
+        [sys.executable, "-m", "tirelake.cli", "featurize", "--lake", str(copy), "--force"],
+        env=env, capture_output=True, text=True, check=False, cwd=project,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert list(home.iterdir()) == []
+
+
 def _cli() -> typer.Typer:
     from tirelake.cli import featurize
 
