@@ -117,7 +117,7 @@ stages:
           cache: false
 
   report:
-    cmd: tirelake report --models data/models --lake data/lake --out reports
+    cmd: tirelake report --models data/models --lake data/lake --out reports --no-print  # make demo prints it
     deps:
       - data/models
       - data/lake/revolutions

@@ -23,6 +23,12 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             Path | None, typer.Option(help="Folder to write (default: params.yaml report.out)")
         ] = None,
+        show: Annotated[
+            bool,
+            typer.Option(
+                "--print/--no-print", help="Print the table (make demo prints it once, at the end)."
+            ),
+        ] = True,
     ) -> None:
         """Write <out>/nrms_table.md (the paper's Table 2 and our protocols), <out>/metrics.json
         (for `dvc metrics show`), <out>/figures/*.png and <out>/plots/*.csv (for `dvc plots show`),
@@ -43,7 +49,8 @@ def register(app: typer.Typer) -> None:
             figure_method=report.get("figure_method", "nn"),
             calibration_effect_json=resolve(Path(report.get("out", "reports")) / "calibration_effect.json"),
         )
-        typer.echo(result.markdown)
+        if show:
+            typer.echo(result.markdown)
         typer.echo(
             f"written: {result.table_path}, {result.metrics_path}, {len(result.figures)} figures, "
             f"{len(result.plots)} plot data files"
