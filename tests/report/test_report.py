@@ -178,3 +178,40 @@ def test_the_registered_models_table_and_their_champion(tmp_path: Path) -> None:
 def test_no_training_outputs_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(BadInputError, match="run `tirelake train` first"):
         build_report(tmp_path / "nothing", tmp_path / "reports")
+
+
+def test_the_methods_figure_says_which_revolutions_it_draws_and_the_tables_nrms() -> None:
+    """Issue 21: methods_Fy.png printed NRMS of a 63-revolution subset as if they were the table's."""
+    from tirelake.models.metrics import nrms
+    from tirelake.report.figures import KEYS, comparison_labels
+
+    rng = np.random.default_rng(1)
+    full = pl.DataFrame({
+        "campaign": ["c"] * 50, "day": [dt.date(2019, 6, 10)] * 50, "run": ["r"] * 50,
+        "revolution": list(range(50)), "measured_n": rng.uniform(-3000, 3000, 50),
+    })  # fmt: skip
+    nn = full.with_columns((pl.col("measured_n") + rng.normal(0, 80, 50)).alias("estimated_n"))
+    rnn = full.with_columns((pl.col("measured_n") + rng.normal(0, 40, 50)).alias("estimated_n")).tail(20)
+    merged = full.join(nn.select([*KEYS, pl.col("estimated_n").alias("nn")]), on=KEYS).join(
+        rnn.select([*KEYS, pl.col("estimated_n").alias("rnn")]), on=KEYS
+    )
+    labels = comparison_labels({"nn": nn, "rnn": rnn}, merged)
+    table_nn = nrms(nn["measured_n"], nn["estimated_n"])
+    here_nn = nrms(merged["measured_n"], merged["nn"])
+    assert here_nn != pytest.approx(table_nn, abs=0.005)  # the subset differs: both must be shown
+    assert labels["nn"] == f"nn: {here_nn:.2f} % on these, {table_nn:.2f} % on its 50 (table)"
+    assert labels["rnn"].endswith("on its 20 (table)")
+
+
+def test_fig15_has_one_branch_per_cornering_load() -> None:
+    from tirelake.report.figures import _fy_branches
+
+    frame = pl.DataFrame({
+        "slip_angle_deg": [-2.0, 0.0, 2.0, -2.0, 2.0, 0.0, 0.0],
+        "load_setpoint_n": [2080.0, 2080.0, 2080.0, 6240.0, 6240.0, 3100.0, 5200.0],
+        "maneuver": ["cornering"] * 5 + ["free_rolling"] * 2,
+        "speed_kph": [60.0] * 7,
+    })  # fmt: skip
+    branches = _fy_branches(frame)
+    assert [label for label, _ in branches] == ["Fz ≈ 2080 N", "Fz ≈ 6240 N", "α = 0 runs"]
+    assert [part.height for _, part in branches] == [3, 2, 2]

@@ -69,30 +69,35 @@ def _with_conditions(predictions: pl.DataFrame, revolutions: pl.DataFrame | None
     return predictions.join(extra, on=KEYS, how="left")
 
 
+def _fy_branches(predictions: pl.DataFrame) -> list[tuple[str, pl.DataFrame]]:
+    """Fig. 15's branches: one per commanded load (each load has its own Fy(α) curve), else per speed."""
+    rows = predictions.filter(pl.col("slip_angle_deg").is_not_null())
+    if {"load_setpoint_n", "maneuver"} <= set(rows.columns):
+        # cornering runs hold one load each; the others run at α = 0 (their loads sweep)
+        cornering = rows.filter((pl.col("maneuver") == "cornering") & pl.col("load_setpoint_n").is_not_null())
+        classed = cornering.with_columns(((pl.col("load_setpoint_n") / 10).round(0) * 10).alias("branch"))
+        branches = [
+            (f"Fz ≈ {load:.0f} N", classed.filter(pl.col("branch") == load))
+            for load in sorted(classed["branch"].unique().to_list())
+        ]
+        rest = rows.filter(pl.col("maneuver") != "cornering")
+        return branches + ([("α = 0 runs", rest)] if rest.height else [])
+    classed = rows.with_columns(((pl.col("speed_kph") / 10).round(0) * 10).alias("branch"))
+    return [
+        (f"{speed:.0f} km/h", classed.filter(pl.col("branch") == speed))
+        for speed in sorted(classed["branch"].unique().to_list())
+    ]
+
+
 def fy_vs_slip(predictions: pl.DataFrame, out: Path) -> Path:
     """Fig. 15: Fy against slip angle, measured (test revolutions) and estimated."""
     fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
     if "slip_angle_deg" in predictions.columns:
-        classed = predictions.with_columns(((pl.col("speed_kph") / 10).round(0) * 10).alias("speed_class"))
-        for k, speed in enumerate(sorted(classed["speed_class"].unique().to_list())):
-            part = classed.filter(pl.col("speed_class") == speed)
-            ax.scatter(
-                part["slip_angle_deg"],
-                part["measured_n"],
-                s=6,
-                color=f"C{k}",
-                alpha=0.5,
-                label=f"measured, {speed:.0f} km/h",
-            )
-            ax.scatter(
-                part["slip_angle_deg"],
-                part["estimated_n"],
-                s=6,
-                marker="x",
-                color=f"C{k}",
-                alpha=0.5,
-                label=f"estimated, {speed:.0f} km/h",
-            )
+        for k, (label, part) in enumerate(_fy_branches(predictions)):
+            ax.scatter(part["slip_angle_deg"], part["measured_n"], s=6, color=f"C{k}", alpha=0.5,
+                       label=f"{label}: measured")  # fmt: skip
+            ax.scatter(part["slip_angle_deg"], part["estimated_n"], s=6, marker="x", color=f"C{k}",
+                       alpha=0.5, label=f"{label}: estimated")  # fmt: skip
     ax.set_xlabel("slip angle [deg] (SAE)")
     ax.set_ylabel("Fy [N] (SAE)")
     ax.set_title("Lateral force against slip angle (test revolutions)")
@@ -149,8 +154,25 @@ def estimates_by_condition(force: str, method: str, predictions: pl.DataFrame, o
     return _save(fig, out)
 
 
+def comparison_labels(predictions: dict[str, pl.DataFrame], merged: pl.DataFrame) -> dict[str, str]:
+    """Each method's legend entry: its NRMS on the revolutions drawn, and on its whole test set.
+
+    The methods' paper splits hold different revolutions (the RNN needs a run's history, so it
+    has fewer), and only the ones all of them hold can be drawn side by side. The second figure
+    is the table's, so the figure never disagrees with it without saying why.
+    """
+    return {
+        m: (
+            f"{m}: {nrms(merged['measured_n'], merged[m]):.2f} % on these, "
+            f"{nrms(frame['measured_n'], frame['estimated_n']):.2f} % on its {frame.height} (table)"
+        )
+        for m, frame in predictions.items()
+        if m in merged.columns
+    }
+
+
 def method_comparison(force: str, predictions: dict[str, pl.DataFrame], out: Path) -> Path:
-    """Figs. 18-20: every method's estimate on the same test revolutions (the paper split's)."""
+    """Figs. 18-20: every method's estimate on the same test revolutions (those all paper splits hold)."""
     methods = [m for m in METHOD_ORDER if m in predictions] + sorted(set(predictions) - set(METHOD_ORDER))
     base = predictions[methods[0]].select([*KEYS, "measured_n"])
     merged = base
@@ -159,22 +181,18 @@ def method_comparison(force: str, predictions: dict[str, pl.DataFrame], out: Pat
             predictions[m].select([*KEYS, pl.col("estimated_n").alias(m)]), on=KEYS, how="inner"
         )
     merged = merged.sort(KEYS)
-    fig, ax = plt.subplots(figsize=(11, 4), constrained_layout=True)
+    labels = comparison_labels({m: predictions[m] for m in methods}, merged)
+    fig, ax = plt.subplots(figsize=(11, 4.8), constrained_layout=True)
     x = np.arange(merged.height)
     ax.plot(x, merged["measured_n"], color="0.2", lw=1.0, label="measured")
     for k, m in enumerate(methods):
-        ax.plot(
-            x,
-            merged[m],
-            ".",
-            ms=3,
-            alpha=0.6,
-            color=f"C{k}",
-            label=f"{m} ({nrms(merged['measured_n'], merged[m]):.2f} %)",
-        )
-    ax.set_title(f"{force}: methods compared on the same test revolutions (paper split)")
+        ax.plot(x, merged[m], ".", ms=3, alpha=0.6, color=f"C{k}", label=labels[m])
+    ax.set_title(
+        f"{force}: methods compared on the {merged.height} test revolutions every method's paper split holds"
+    )
     ax.set_xlabel("test revolution")
     ax.set_ylabel(f"{force} [N]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=len(methods) + 1)
+    # below the axes: over them it covered the data
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False)
     return _save(fig, out)
