@@ -1,0 +1,1 @@
+"""Contact-patch features: revolutions, the patch, the sensor's self-calibration, windows, labels."""

@@ -1,0 +1,1 @@
+"""Prefect flows and deployments: the wiring of the steps, nothing the steps compute."""
