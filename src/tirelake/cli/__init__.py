@@ -1,9 +1,8 @@
 """The ``tirelake`` console script: one sub-command per step, each a thin wrapper over the same
 function a Prefect task calls and a DVC stage runs.
 
-Exit status: 0 on success, 2 on bad input or usage, 1 on an internal failure (3: `verify` found
-damage). Each sub-command
-lives in its own module with a ``register(app)`` function.
+Exit status: 0 on success, 2 on bad input or usage, 1 on an internal failure (3: ``verify``
+found damage). Each sub-command lives in its own module with a ``register(app)`` function.
 """
 
 from __future__ import annotations
