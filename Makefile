@@ -34,7 +34,10 @@ plots: $(STAMP)
 
 ## Browse the MLflow store the pipeline writes (http://127.0.0.1:5000)
 mlflow-ui: $(STAMP)
-	$(BIN)/mlflow ui --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db" --default-artifact-root "$(CURDIR)/mlruns" --host 127.0.0.1 --port 5000
+	@test -f mlflow.db && MLFLOW_TRACKING_URI="sqlite:///$(CURDIR)/mlflow.db" $(BIN)/python -c \
+	  "from tirelake import tracking; print('Open:', *tracking.ui_links('http://127.0.0.1:5000'), sep='\n  ')" || true
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db" \
+	  --default-artifact-root "$(CURDIR)/mlruns" --host 127.0.0.1 --port 5000
 
 ## The local services on 127.0.0.1: Prefect server (http://127.0.0.1:4200), served deployments, MLflow UI (:5000)
 .PHONY: serve stop

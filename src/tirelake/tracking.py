@@ -65,14 +65,79 @@ def experiment_name(campaign: str) -> str:
     return f"tirelake/{campaign}"
 
 
+# MLflow 3's UI opens an experiment of no stated kind on its GenAI overview ("send your first
+# trace"); this kind opens it on its runs. The view 'nrms' is the UI's own 'share view' format.
+EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
+NRMS_VIEW = "nrms"
+NRMS_VIEW_STATE = {
+    "searchFilter": "",
+    "orderByKey": "metrics.`test_nrms`",
+    "orderByAsc": True,
+    "startTime": "ALL",
+    "lifecycleFilter": "Active",
+    "modelVersionFilter": "All Runs",
+    "datasetsFilter": [],
+    "selectedColumns": [  # the metric columns show in name order: grouped, lodo, test
+        "attributes.`Run Name`",
+        "metrics.`grouped.nrms_mean`",
+        "metrics.`lodo.nrms_mean`",
+        "metrics.`test_nrms`",
+        "params.`force`",
+        "params.`method`",
+    ],
+}
+
+
+def nrms_view_url(ui_url: str, experiment_id: str) -> str:
+    """The experiment's runs in the 'nrms' view, in the UI's machine-learning workflow."""
+    return (
+        f"{ui_url.rstrip('/')}/#/experiments/{experiment_id}/runs"
+        f"?viewStateShareKey={NRMS_VIEW}&workflowType=machine_learning"
+    )
+
+
+def ui_links(ui_url: str) -> list[str]:
+    """One line per campaign's experiment in the store: where the UI shows its runs by NRMS."""
+    from mlflow.tracking import MlflowClient
+
+    setup()
+    client = MlflowClient()
+    found = client.search_experiments(filter_string="name LIKE 'tirelake/%'")
+    return [
+        f"{e.name}: {nrms_view_url(ui_url, e.experiment_id)}" for e in sorted(found, key=lambda e: e.name)
+    ]
+
+
+def describe_experiment(client: Any, experiment_id: str) -> None:
+    """Give the experiment its kind and the 'nrms' view (a convenience: never fails a training)."""
+    import json
+
+    tags = {
+        EXPERIMENT_KIND_TAG: EXPERIMENT_KIND,
+        f"mlflow.sharedViewState.{NRMS_VIEW}": json.dumps(NRMS_VIEW_STATE),
+    }
+    try:
+        have = client.get_experiment(experiment_id).tags
+        for key, value in tags.items():
+            if have.get(key) != value:
+                client.set_experiment_tag(experiment_id, key, value)
+    except Exception:  # an older server, a read-only store: the UI works without
+        pass
+
+
 def ensure_experiment(campaign: str, root: Path | None = None) -> str:
-    """The campaign's experiment id, created (with artifacts under ``mlruns/``) if needed."""
+    """The campaign's experiment id, created (with artifacts under ``mlruns/``) if needed.
+
+    Every training, by DVC, the CLI or the Prefect pipeline, gives it its kind and the 'nrms' view,
+    so the UI opens on its runs sorted by NRMS whichever way it was trained.
+    """
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient()
     name = experiment_name(campaign)
     found = client.get_experiment_by_name(name)
     if found is not None:
+        describe_experiment(client, found.experiment_id)
         return found.experiment_id
     location = None
     if not is_tracking_server(client.tracking_uri):  # a server keeps artifacts where it is told to
@@ -81,12 +146,16 @@ def ensure_experiment(campaign: str, root: Path | None = None) -> str:
         folder.mkdir(parents=True, exist_ok=True)
         location = folder.as_uri()
     try:
-        return client.create_experiment(name, artifact_location=location, tags={"campaign": campaign})
+        experiment_id = client.create_experiment(
+            name, artifact_location=location, tags={"campaign": campaign}
+        )
     except Exception:  # created concurrently by another process: take theirs
         found = client.get_experiment_by_name(name)
         if found is None:
             raise
-        return found.experiment_id
+        experiment_id = found.experiment_id
+    describe_experiment(client, experiment_id)
+    return experiment_id
 
 
 def git_commit(root: Path | None = None) -> str:

@@ -129,7 +129,6 @@ def ui(smoke_lake: Path, tmp_path_factory: pytest.TempPathFactory):
 
     from tirelake import tracking
     from tirelake.config import load_params
-    from tirelake.flows.pipeline import publish_nrms_view
     from tirelake.flows.training import train_all
 
     root = tmp_path_factory.mktemp("ui-project")
@@ -141,8 +140,8 @@ def ui(smoke_lake: Path, tmp_path_factory: pytest.TempPathFactory):
         mp.setenv("TIRELAKE_ROOT", str(root))
         mp.setenv("MLFLOW_TRACKING_URI", uri)
         results = train_all(smoke_lake, FORCES, ["physics"], out_root=root / "models", params=params)
+        # no publish step: the training itself gives the experiment its kind and the 'nrms' view
         experiment = MlflowClient(uri).get_experiment_by_name(tracking.experiment_name(results[0].campaign))
-        publish_nrms_view(experiment.experiment_id)
         s = services.settings(root, mlflow_port=services.free_port(), timeout_s=240)
     try:
         services.start(s, ["mlflow"], echo=lambda _: None)
@@ -153,14 +152,34 @@ def ui(smoke_lake: Path, tmp_path_factory: pytest.TempPathFactory):
         assert record is None or record.process() is None
 
 
+def test_the_printed_link_opens_the_runs_not_the_genai_overview(ui, monkeypatch) -> None:
+    """Issue 21: the demo's experiment opened on MLflow 3's GenAI overview ("Send your first trace").
+
+    MLflow 3.18's UI defaults to its GenAI workflow whatever the experiment's kind; the link
+    `make mlflow-ui` prints (``tracking.ui_links``) asks for the model-training one.
+    """
+    from tirelake import tracking
+
+    s, experiment_id, results = ui
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", s.tracking_uri)
+    (line,) = tracking.ui_links(s.mlflow_url)
+    link = line.split(": ", 1)[1]
+    assert f"/#/experiments/{experiment_id}/runs?" in link and "workflowType=machine_learning" in link
+    text = page(link, "mlflow-experiment-printed-link", ["matching runs"])
+    assert f"{len(results) + 1} matching runs" in text and "first trace" not in text.lower()
+    assert "Model training" in text and "Model registry" in text
+    for result in results:
+        assert f"{result.force}-{result.method}" in text
+
+
 def test_the_experiment_page_lists_the_runs_and_the_nrms_metric(ui) -> None:
-    from tirelake.flows.pipeline import nrms_view_url
+    from tirelake.tracking import nrms_view_url
 
     s, experiment_id, results = ui
     names = [f"{r.force}-{r.method}" for r in results]
     # The view `tire-force-pipeline` saves: runs sorted by test NRMS, the NRMS columns shown.
     text = page(nrms_view_url(s.mlflow_url, experiment_id), "mlflow-experiment-nrms", [*names, "test_nrms"])
-    assert f"tirelake/{results[0].campaign}" in text and "Training runs" in text
+    assert results[0].campaign in text and "Runs" in text  # the model-training workflow's page
     for name in names:
         assert name in text, name
     assert "test_nrms" in text and "grouped.nrms_mean" in text

@@ -50,7 +50,6 @@ sentence saying what is wrong, logged and as the run's state message.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import re
 import time
@@ -85,7 +84,8 @@ PROGRESS_KEY = "pipeline-progress"
 INGEST_SUMMARY_KEY = "ingest-summary"  # the key ingest-campaign publishes too
 TRAIN_SUMMARY_KEY = "train-summary"
 MLFLOW_LINK_KEY = "mlflow-nrms-view"
-NRMS_VIEW = "nrms"  # the MLflow experiment-page view: .../runs?viewStateShareKey=nrms
+NRMS_VIEW = tracking.NRMS_VIEW  # the MLflow experiment-page view: .../runs?viewStateShareKey=nrms
+nrms_view_url = tracking.nrms_view_url
 MLFLOW_UI_ENV = "TIRELAKE_MLFLOW_UI_URL"  # set by `tirelake serve` for the serving process
 
 RUNNER_DEFAULT = "default"
@@ -329,41 +329,11 @@ def ingest_stage(
     return {**summary.to_dict(), "headline": summary.headline()}
 
 
-NRMS_VIEW_STATE = {
-    "searchFilter": "",
-    "orderByKey": "metrics.`test_nrms`",
-    "orderByAsc": True,
-    "startTime": "ALL",
-    "lifecycleFilter": "Active",
-    "modelVersionFilter": "All Runs",
-    "datasetsFilter": [],
-    "selectedColumns": [  # the metric columns show in name order: grouped, lodo, test
-        "attributes.`Run Name`",
-        "metrics.`grouped.nrms_mean`",
-        "metrics.`lodo.nrms_mean`",
-        "metrics.`test_nrms`",
-        "params.`force`",
-        "params.`method`",
-    ],
-}
-
-
 def publish_nrms_view(experiment_id: str) -> None:
-    """Save the experiment-page view 'nrms' (runs sorted by test NRMS, NRMS columns shown) in MLflow.
-
-    The MLflow UI opens it at ``#/experiments/<id>/runs?viewStateShareKey=nrms``: the view is an
-    experiment tag, the UI's own 'share view' format.
-    """
+    """The experiment's 'nrms' view and kind (``tracking.describe_experiment``; kept for callers)."""
     from mlflow.tracking import MlflowClient
 
-    with contextlib.suppress(Exception):  # a view is a convenience: never fail the training on it
-        MlflowClient().set_experiment_tag(
-            experiment_id, f"mlflow.sharedViewState.{NRMS_VIEW}", json.dumps(NRMS_VIEW_STATE)
-        )
-
-
-def nrms_view_url(ui_url: str, experiment_id: str) -> str:
-    return f"{ui_url.rstrip('/')}/#/experiments/{experiment_id}/runs?viewStateShareKey={NRMS_VIEW}"
+    tracking.describe_experiment(MlflowClient(), experiment_id)
 
 
 @flow(
@@ -393,8 +363,7 @@ def train_stage(
     lake_dir = as_lake(lake)
     _, campaign, data_hash = revolutions_for(lake_dir, campaign, _window_points(params))
     tracking.setup(train.get("mlflow_uri"))
-    experiment_id = tracking.ensure_experiment(campaign)  # once, here, before any fan-out
-    publish_nrms_view(experiment_id)
+    experiment_id = tracking.ensure_experiment(campaign)  # once, here, before any fan-out (view included)
     session = f"{campaign}:{data_hash}"
     tags = {
         "campaign": campaign,
