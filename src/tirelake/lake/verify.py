@@ -13,7 +13,6 @@ Nothing is changed: the ingest rebuilds a damaged run from its raw files (docs/i
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,14 +68,6 @@ def _read(lake: Lake, segments: tuple[str, ...]) -> pa.Table:
     return pq.read_table(Path(lake).joinpath(*segments))
 
 
-def _sha256(lake: Lake, segments: tuple[str, ...]) -> str | None:
-    if isinstance(lake, S3Lake):
-        body = objectstore.get_object(lake, segments)
-        return None if body is None else hashlib.sha256(body).hexdigest()
-    path = Path(lake).joinpath(*segments)
-    return store.sha256_file(path) if path.is_file() else None
-
-
 def _keys(segments: tuple[str, ...]) -> dict[str, str]:
     return dict(s.split("=", 1) for s in segments[1:-1] if "=" in s)
 
@@ -106,10 +97,11 @@ def verify_lake(lake: str | Lake) -> Verification:
             recorded = row.get(f"{name}_sha256")
             if not recorded:
                 continue
-            segments = store.part_parts(name, {"campaign": campaign, "day": day, "run": run})
+            keys = {"campaign": campaign, "day": day, "run": run}
+            segments = store.part_parts(name, keys)
             if segments in unreadable:
                 continue  # already named
-            found = _sha256(lake, segments)
+            found = store.part_sha256(lake, name, keys)
             hashed += 1
             if found is None:
                 problem = "is missing: its runs row commits it"
