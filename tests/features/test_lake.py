@@ -94,6 +94,45 @@ def test_partitions_of_runs_no_longer_in_the_lake_are_removed(lake: Path) -> Non
     assert summary.actions()["removed"] == 1 and not ghost.exists()
 
 
+def test_a_damaged_signals_part_fails_its_run_by_name(lake: Path, tmp_path: Path) -> None:
+    """Issue 20: featurize said "internal error ComputeError" with no file for a truncated part."""
+    import shutil
+
+    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
+
+    copy = Path(shutil.copytree(lake, tmp_path / "lake"))
+    part = next(copy.glob(f"signals/*/*/run={RUNS[0]}/part-0.parquet"))
+    part.write_bytes(part.read_bytes()[:200])
+    (name,) = lake_campaigns(copy)
+    summary = featurize_campaign(copy, name, FeatureParams(), force=True)
+    by_run = {r.run: r for r in summary.results}
+    failed = by_run[RUNS[0]]
+    assert failed.action == "failed" and not failed.internal
+    assert str(part.relative_to(copy)) in failed.reason and "tirelake verify" in failed.reason
+    assert all(by_run[r].action == "featurized" for r in RUNS[1:])
+
+
+def test_featurize_writes_nothing_in_a_fresh_home(lake: Path, tmp_path: Path) -> None:
+    """Issue 20: featurize created ``~/.prefect`` — outside the project and the folders it was given."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    copy = Path(shutil.copytree(lake, tmp_path / "lake"))
+    home, project = tmp_path / "home", tmp_path / "project"
+    home.mkdir()
+    project.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env.update(HOME=str(home), TIRELAKE_ROOT=str(project))
+    proc = subprocess.run(
+        [sys.executable, "-m", "tirelake.cli", "featurize", "--lake", str(copy), "--force"],
+        env=env, capture_output=True, text=True, check=False, cwd=project,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert list(home.iterdir()) == []
+
+
 def _cli() -> typer.Typer:
     from tirelake.cli import featurize
 

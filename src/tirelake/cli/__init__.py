@@ -1,8 +1,8 @@
 """The ``tirelake`` console script: one sub-command per step, each a thin wrapper over the same
 function a Prefect task calls and a DVC stage runs.
 
-Exit status: 0 on success, 2 on bad input or usage, 1 on an internal failure. Each sub-command
-lives in its own module with a ``register(app)`` function.
+Exit status: 0 on success, 2 on bad input or usage, 1 on an internal failure (3: ``verify``
+found damage). Each sub-command lives in its own module with a ``register(app)`` function.
 """
 
 from __future__ import annotations
@@ -16,7 +16,17 @@ from tirelake.config import quiet_telemetry
 from tirelake.errors import TirelakeError
 
 # One module per sub-command (or group of closely related ones), in the order --help lists them.
-COMMAND_MODULES = ("simulate", "ingest", "query", "featurize", "train", "report", "estimate", "serve")
+COMMAND_MODULES = (
+    "simulate",
+    "ingest",
+    "query",
+    "verify",
+    "featurize",
+    "train",
+    "report",
+    "estimate",
+    "serve",
+)
 
 app = typer.Typer(
     name="tirelake",
