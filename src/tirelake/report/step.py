@@ -43,7 +43,10 @@ def _revolutions(lake: Lake | None, campaign: str, n_points: int) -> pl.DataFram
     from tirelake.lake.scan import scan_table
 
     register_revolutions(n_points)
-    cols = ["campaign", "day", "run", "revolution", "slip_angle_deg", "profile", "t_center_s", "torque_nm"]
+    cols = [
+        "campaign", "day", "run", "revolution", "slip_angle_deg", "profile", "t_center_s", "torque_nm",
+        "load_setpoint_n",  # Fig. 15: one branch per cornering load
+    ]  # fmt: skip
     return scan_table(lake, "revolutions", campaign=campaign, columns=cols).collect()
 
 
