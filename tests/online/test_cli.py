@@ -145,6 +145,19 @@ def test_estimate_outside_a_project_writes_nothing_where_it_runs(
     assert list(elsewhere.iterdir()) == []
 
 
+def test_a_damaged_input_is_named_before_the_model_store_is_asked(app, runner, tmp_path, monkeypatch):
+    """Issue 20: estimate-forces checked the registry before the input file."""
+    bad = tmp_path / "run.tdms"
+    bad.write_bytes(b"not a TDMS file at all" * 10)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.setenv("TIRELAKE_ROOT", str(tmp_path))
+    result = runner.invoke(app, ["estimate-forces", str(bad), "--sample-rate", "10000", "--counts-per-rev",
+                                 "2048", "--range-g", "500", "--radius", "0.31"])  # fmt: skip
+    assert result.exit_code == 2
+    assert "run.tdms" in result.output and "MLflow" not in result.output and "model" not in result.output
+
+
 def test_export_onnx_writes_checks_and_logs_the_champions(app, runner, champions, tmp_path):
     from mlflow.tracking import MlflowClient
 

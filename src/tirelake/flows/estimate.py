@@ -297,12 +297,13 @@ def estimate_run(
     unknown = [f for f in forces if f not in FORCES]
     if unknown or not forces:
         raise BadInputError(f"unknown force(s) {unknown or '(none)'}: choose among {', '.join(FORCES)}")
-    if models is None:
-        models = load_models(model_uri, tuple(forces), model_uris, config.features.n_points)
+    # the inputs first: a damaged file is named before any model store is asked
     daq = read_daq_tdms(tdms, expected_rate_hz=config.sample_rate_hz)
     target = Path(out) if out is not None else default_out(daq.run_id)
     _check_out(target)
     forces_on_daq = aligned_forces(Path(dat), daq, tdms, spec, sign_convention, all_params) if dat else None
+    if models is None:
+        models = load_models(model_uri, tuple(forces), model_uris, config.features.n_points)
 
     estimates, stats = stream_recording(daq, config, models, chunk_samples, on_progress)
     frame = estimates_frame(estimates)
