@@ -35,3 +35,9 @@ class RawFormatError(BadInputError):
         self.problem = problem
         location = f"{self.path}" + (f", {where}" if where else "")
         super().__init__(f"{location}: {problem}")
+
+
+def first_line(exc: BaseException) -> str:
+    """An exception's first line for a one-sentence message (its type's name if it says nothing)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__

@@ -18,7 +18,7 @@ import polars as pl
 import typer
 
 from tirelake.config import load_params, project_root
-from tirelake.errors import BadInputError, TirelakeError
+from tirelake.errors import BadInputError, TirelakeError, first_line
 from tirelake.lake.location import Lake, lake_exists, resolve_lake
 
 HELP = (
@@ -50,7 +50,7 @@ def run_query(sql: str, lake: Lake) -> pl.DataFrame | None:
         relation = read_only(con, sql)  # None for statements without a result
         return relation.pl() if relation is not None else None
     except duckdb.Error as exc:
-        first = str(exc).strip().splitlines()[0]
+        first = first_line(exc)
         if PART_FILE in first:
             raise DamagedPartError(f"the query met a part it cannot read: {first}") from None
         raise BadInputError(f"the query failed: {first} (views: {', '.join(views(con))})") from None

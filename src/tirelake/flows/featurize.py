@@ -47,7 +47,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 from prefect.utilities.annotations import unmapped
 
 from tirelake.config import load_params, project_root
-from tirelake.errors import BadInputError, TirelakeError
+from tirelake.errors import BadInputError, TirelakeError, first_line
 from tirelake.features import installation
 from tirelake.features.extract import FeatureError
 from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunInfo, RunSignals
@@ -276,7 +276,7 @@ def _collect_part(lake: Lake, job: RunJob, table: str, columns: list[str]) -> pl
         raise
     except Exception as exc:  # polars raises ComputeError / OSError / … for a damaged file
         part = "/".join(store.part_parts(table, job.keys))
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        first = first_line(exc)
         raise FeatureError(
             f"campaign {job.campaign}, run {job.run} ({job.day}): the lake's part {part} cannot be read "
             f"({first}); `tirelake verify` checks the lake, `tirelake ingest` rebuilds the run"

@@ -25,6 +25,7 @@ from typing import Any
 
 import pyarrow as pa
 
+from tirelake.errors import first_line
 from tirelake.ingest.discover import CampaignNote, CampaignScan, RunJob, scan_campaign
 from tirelake.ingest.params import IngestParams
 from tirelake.ingest.run import (
@@ -255,7 +256,7 @@ def repair(lake: Lake, campaign: str) -> tuple[int, list[CampaignNote]]:
         try:
             part = store.read_part(lake, "runs", keys)
         except Exception as exc:  # truncated, not Parquet: pyarrow raises several types
-            problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            problem = first_line(exc)
             where = "/".join(store.part_parts("runs", keys))
             notes.append(
                 CampaignNote(where, f"cannot be read ({problem}); run {key[1]}'s data is kept", lost=True)

@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
-from tirelake.errors import BadInputError
+from tirelake.errors import BadInputError, first_line
 from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.lake.schemas import ARROW_KEY_TYPES, DUCKDB_KEY_TYPES, PART_FILE, RUNS, TABLES, TableSpec
 
@@ -172,7 +172,7 @@ def read_only(con: duckdb.DuckDBPyConnection, sql: str) -> duckdb.DuckDBPyRelati
 
 
 def _damaged(exc: duckdb.Error, lake: Lake) -> BadInputError:
-    first = str(exc).strip().splitlines()[0]
+    first = first_line(exc)
     path = next((w.strip("'\"") for w in first.split() if PART_FILE in w), None)
     if path is None:
         return BadInputError(f"the lake {lake} cannot be read: {first}")

@@ -19,6 +19,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from tirelake.errors import first_line
 from tirelake.lake import objectstore, store
 from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.lake.schemas import PART_FILE, RUNS
@@ -84,7 +85,7 @@ def verify_lake(lake: str | Lake) -> Verification:
         try:
             table = _read(lake, segments)
         except Exception as exc:  # pyarrow raises several types for a damaged file
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            first = first_line(exc)
             damage.append(Damage("/".join(segments), keys.get("run"), f"cannot be read ({first})"))
             unreadable.add(segments)
             continue
