@@ -22,9 +22,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-## The main job, end to end on the embedded defaults: dvc repro, then the NRMS table.
+## The main job, end to end on the embedded defaults: dvc repro (what it will do and how long
+## first, each stage's time at the end: benchmarks/bench_demo.py), then the NRMS table.
 demo: $(STAMP)
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m benchmarks.bench_demo
 	@cat reports/nrms_table.md
 	@echo "Figures: reports/figures/*.png; interactive: make plots; runs and models: make mlflow-ui"
 

@@ -99,34 +99,39 @@ stages:
       - data/lake/sensor_calibration
 
   train:
-    matrix:
-      force: ${train.forces}
-      method: ${train.methods}
-    cmd: tirelake train --target ${item.force} --method ${item.method} --out data/models
-    deps:
-      - data/lake/revolutions
-      - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
-      - src/tirelake/cli/__init__.py
-      - src/tirelake/config.py
-      - src/tirelake/errors.py
-      - src/tirelake/cli/train.py
-      - src/tirelake/models
-      - src/tirelake/features/__init__.py
-      - src/tirelake/features/table.py
-      - src/tirelake/flows/__init__.py
-      - src/tirelake/flows/training.py
-      - src/tirelake/lake
-      - src/tirelake/tracking.py
-    params:
-      - train.${item.method}
-      - train.registered
-      - train.axes
-      - train.protocols
-      - train.n_splits
-      - train.random_state
-      - train.champion_protocol
-    outs:
-      - data/models/${item.force}-${item.method}
+    # one stage per method, each training it for Fx, Fy and Fz: all its fits in one pool on every
+    # core (a stage per (force, method) paid the start-up of the tools fifteen times)
+    foreach: ${train.methods}
+    do:
+      cmd: tirelake train --method ${item} --out data/models
+      deps:
+        - data/lake/revolutions
+        - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
+        - src/tirelake/cli/__init__.py
+        - src/tirelake/config.py
+        - src/tirelake/errors.py
+        - src/tirelake/cli/train.py
+        - src/tirelake/cli/progress.py
+        - src/tirelake/models
+        - src/tirelake/features/__init__.py
+        - src/tirelake/features/table.py
+        - src/tirelake/flows/__init__.py
+        - src/tirelake/flows/training.py
+        - src/tirelake/lake
+        - src/tirelake/tracking.py
+      params:
+        - train.${item}
+        - train.forces
+        - train.registered
+        - train.axes
+        - train.protocols
+        - train.n_splits
+        - train.random_state
+        - train.champion_protocol
+      outs:
+        - data/models/Fx-${item}  # train.forces: one folder per force
+        - data/models/Fy-${item}
+        - data/models/Fz-${item}
 
   calibration-effect:
     # the fast methods on corrected and on uncorrected windows (the sensor's self-calibration)
@@ -139,6 +144,7 @@ stages:
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/report.py  # with `report`: the whole of report/ (tests/flows/test_dvc_deps.py)
+      - src/tirelake/cli/progress.py
       - src/tirelake/report
       - src/tirelake/models
       - src/tirelake/features/__init__.py
@@ -173,6 +179,7 @@ stages:
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/report.py
+      - src/tirelake/cli/progress.py
       - src/tirelake/report
       - src/tirelake/models  # report/figures draws with the models' own plots
       - src/tirelake/features/__init__.py

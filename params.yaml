@@ -61,6 +61,8 @@ train:
   champion_protocol: grouped   # the alias `champion` goes to the best method on runs it never saw
   n_splits: 10
   random_state: 0
+  workers: 0               # fits side by side (threads); 0 = one per core. Not a DVC param: the
+                           # outputs are the same for any number (src/tirelake/models/fitting.py)
   registered:              # the models estimate-forces, export-onnx and models:/tire-*@champion use
     maneuvers: all         # every labelled revolution (free rolling: Fy, Fx ~ 0 are labels too); or a list
     confidence: 0.9        # the prediction interval: conformal, calibrated on runs held out

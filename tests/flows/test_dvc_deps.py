@@ -100,6 +100,7 @@ def _stages() -> list[tuple[str, str, list[str]]]:
     document = yaml.safe_load((ROOT / "dvc.yaml").read_text())
     out = []
     for name, stage in document["stages"].items():
+        stage = stage.get("do", stage)  # a foreach stage's template
         sub_command = stage["cmd"].split()[1]
         deps = [d for d in stage.get("deps", []) if isinstance(d, str)]
         out.append((name, sub_command, deps))

@@ -7,6 +7,7 @@ Then a parameter change must rerun exactly the stages that depend on it, and `dv
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -59,8 +60,22 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str
         "GIT_COMMITTER_EMAIL": "t@example.com",
     }
     env.pop("TIRELAKE_ROOT", None)
-    _run(["dvc", "repro"], repo, env)
+    (repo / "reports" / "bench" / "demo.json").unlink(missing_ok=True)  # the clone measures its own run
+    # what `make demo` runs: dvc repro through the demo's timer (benchmarks/bench_demo.py)
+    _run([sys.executable, "-m", "benchmarks.bench_demo"], repo, env)
     return repo, env
+
+
+def test_the_demo_says_what_it_will_do_and_times_every_stage(clone: tuple[Path, dict[str, str]]) -> None:
+    repo, env = clone
+    bench = json.loads((repo / "reports" / "bench" / "demo.json").read_text())
+    stages = _run(["dvc", "stage", "list", "--name-only"], repo, env).split()
+    assert list(bench["stages"]) == stages  # every stage ran, timed in the order it ran
+    assert all(seconds > 0 for seconds in bench["stages"].values())
+    assert sum(bench["stages"].values()) <= bench["total_seconds"] + 1
+    assert bench["dvc_exit_status"] == 0 and len(bench["load_average_before"]) == 3
+    plan = _run([sys.executable, "-m", "benchmarks.bench_demo", "--dry-run"], repo, env)
+    assert "every stage is up to date" in plan
 
 
 def test_repro_writes_the_table_figures_and_metrics(clone: tuple[Path, dict[str, str]]) -> None:
@@ -111,10 +126,10 @@ def test_a_forest_parameter_reruns_only_the_forest_and_the_report(clone: tuple[P
     status = _run(["dvc", "status"], repo, env)
     changed = set(re.findall(r"^(\S+):\s*$", status, flags=re.M))
     # calibration-effect trains the forest too, on corrected and uncorrected windows
-    assert changed == {"train@Fx-rf", "train@Fy-rf", "train@Fz-rf", "calibration-effect"}
+    assert changed == {"train@rf", "calibration-effect"}
     out = _run(["dvc", "repro"], repo, env)
     ran = set(re.findall(r"Running stage '([^']+)'", out))
-    assert ran == {"train@Fx-rf", "train@Fy-rf", "train@Fz-rf", "calibration-effect", "report"}
+    assert ran == {"train@rf", "calibration-effect", "report"}
     assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -240,3 +241,23 @@ def test_a_champion_that_knows_how_far_to_trust_it_never_loses_to_an_older_model
         tags={tracking.TAG_SESSION: "s", "method": "nn", "grouped_nrms_mean": "4"},
     )
     assert tracking.set_champion("Fx", "s", "grouped") == (first.version, "rf", 3.0)
+
+
+def test_the_cli_reports_progress_as_plain_lines_when_not_a_terminal(
+    smoke_lake: Path, tmp_path: Path
+) -> None:
+    """Piped (CI, a DVC log): one line per few seconds and one at the end, never a bar's carriage returns."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "tirelake.cli.__main__", "train", "--lake", str(smoke_lake),
+         "--method", "physics", "--no-track", "--out", str(tmp_path / "models"), "--workers", "2"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("train physics: fits ")]
+    assert lines, proc.stderr
+    done, total = (int(v) for v in re.match(r"train physics: fits (\d+) of (\d+)", lines[-1]).groups())
+    # every fit of both roles for the three forces: 4 protocols, then runs and days held out, fit on all
+    assert done == total and total > 3 * 20
+    assert lines[-1].endswith("about 0:00 left") and "\r" not in proc.stderr
+    for force in ("Fx", "Fy", "Fz"):
+        assert (tmp_path / "models" / f"{force}-physics" / "metrics.json").is_file()

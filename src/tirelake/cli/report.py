@@ -68,10 +68,12 @@ def register(app: typer.Typer) -> None:
         windows (the paper's split and the day held out) and write what the sensor's
         self-calibration changes; print it as a table."""
         from tirelake.cli import fail
+        from tirelake.cli.progress import ProgressLine
         from tirelake.errors import TirelakeError
         from tirelake.features import installation
         from tirelake.flows.training import revolutions_for
         from tirelake.lake.scan import scan_table
+        from tirelake.models.fitting import default_workers
         from tirelake.report import calibration_effect
 
         params = load_params()
@@ -87,7 +89,18 @@ def register(app: typer.Typer) -> None:
             installation.register()
             calibration = scan_table(where, installation.TABLE, campaign=name).collect()
             methods = [m for m in train.get("methods") or () if m in calibration_effect.METHODS]
-            document = calibration_effect.measure(revolutions, calibration, train, methods=methods)
+            progress = ProgressLine("calibration-effect")
+            try:
+                document = calibration_effect.measure(
+                    revolutions,
+                    calibration,
+                    train,
+                    methods=methods,
+                    workers=default_workers(train.get("workers", 0)),
+                    on_progress=progress,
+                )
+            finally:
+                progress.close()
         except TirelakeError as exc:
             fail(str(exc), exc.exit_code)
             return

@@ -33,6 +33,10 @@ def register(app: typer.Typer) -> None:
         ] = None,
         out: Annotated[Path | None, typer.Option(help="Folder for <force>-<method>/ outputs")] = None,
         track: Annotated[bool, typer.Option("--track/--no-track", help="Log and register in MLflow")] = True,
+        workers: Annotated[
+            int | None,
+            typer.Option(help="Fits side by side (default: params.yaml train.workers; 0 = one per core)"),
+        ] = None,
     ) -> None:
         """Train and evaluate estimators on the lake's `revolutions` table.
 
@@ -41,11 +45,13 @@ def register(app: typer.Typer) -> None:
         and model.skops; logs a child run to MLflow (params.yaml train.mlflow_uri, default
         sqlite:///<project>/mlflow.db), registers the whole-range model (every labelled
         revolution, with its out-of-domain check and 90 % interval) as tire-fx|fy|fz and moves the
-        `champion` alias to the session's best method on runs held out.
+        `champion` alias to the session's best method on runs held out. Every fit of the chosen
+        pairs runs in one pool, on every core; the outputs are the same for any --workers.
         """
         from rich.console import Console
         from rich.table import Table
 
+        from tirelake.cli.progress import ProgressLine
         from tirelake.flows.training import train_all
 
         params = load_params()
@@ -69,16 +75,22 @@ def register(app: typer.Typer) -> None:
                 f"covering {100 * held['interval']['coverage']:.1f} % of held-out revolutions"
             )
 
-        results = train_all(
-            lake_dir,
-            forces,
-            chosen,
-            campaign=campaign,
-            out_root=resolve(out) if out else None,
-            params=params,
-            track=track,
-            on_result=show,
-        )
+        progress = ProgressLine(f"train {', '.join(chosen)}", console)
+        try:
+            results = train_all(
+                lake_dir,
+                forces,
+                chosen,
+                campaign=campaign,
+                out_root=resolve(out) if out else None,
+                params=params,
+                track=track,
+                on_result=show,
+                on_progress=progress,
+                workers=workers,
+            )
+        finally:
+            progress.close()
         table = Table(
             title="NRMS (%) by protocol (paper's role); paper split's training time; registered model: "
             "NRMS (%) on runs held out, 90 % interval ± N (its coverage %)"

@@ -384,7 +384,7 @@ def train_stage(
             for force, method in pairs:
                 futures.append(
                     train_task.with_options(task_run_name=f"train-{force}-{method}").submit(
-                        str(lake_dir), force, method, campaign, parent
+                        str(lake_dir), force, method, campaign, parent, workers=1
                     )
                 )
             pair_of = {future.task_run_id: pair for future, pair in zip(futures, pairs, strict=True)}

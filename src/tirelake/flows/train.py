@@ -1,10 +1,11 @@
 """The Prefect flow ``train-models``: the training step (flows/training.py) as tasks, one parent
 MLflow run per flow run, the summary as a table artifact.
 
-The (force, method) tasks run one after another in the flow's process: the estimators set
-process-wide thread counts (torch, BLAS, OpenMP), so two fits in threads of one process would
-fight over them. Fanning them out to a Dask cluster (one fit per worker process) is the way to
-use more machines.
+The (force, method) tasks run one after another in the flow's process, each with its fits side
+by side in a ``FitPool`` (params.yaml ``train.workers``; 0 = one per core), and each logs its
+progress (fit i of n, elapsed, left) through the run's logger every ten seconds, so the UI's log
+tab and ``prefect deployment run … --watch`` follow it. Fanning the tasks out to a Dask cluster
+is the way to use more machines (one fit at a time per task there: ``workers=1``).
 """
 
 from __future__ import annotations
@@ -21,11 +22,23 @@ from tirelake.flows.training import _train_params, _window_points, revolutions_f
 from tirelake.lake.location import as_lake, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
+from tirelake.models.fitting import FitPool, default_workers, every
 
 
 @task(name="train-force-method", cache_policy=NO_CACHE)
-def train_task(lake: str, force: str, method: str, campaign: str, parent_run_id: str) -> dict[str, Any]:
-    result = train_force_method(as_lake(lake), force, method, campaign=campaign, parent_run_id=parent_run_id)
+def train_task(
+    lake: str, force: str, method: str, campaign: str, parent_run_id: str, workers: int | None = None
+) -> dict[str, Any]:
+    from prefect import get_run_logger
+
+    logger = get_run_logger()
+    train = _train_params(load_params())
+    count = default_workers(train.get("workers", 0) if workers is None else workers)
+    report = every(10.0, lambda p: logger.info("train %s-%s: %s", force, method, p.line()))
+    with FitPool(count, report) as pool:
+        result = train_force_method(
+            as_lake(lake), force, method, campaign=campaign, parent_run_id=parent_run_id, pool=pool
+        )
     return {
         "force": force,
         "method": method,

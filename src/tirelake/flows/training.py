@@ -37,9 +37,11 @@ from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
 from tirelake.lake import store
 from tirelake.lake.location import Lake, S3Lake, as_lake
-from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, evaluate, make_estimator
+from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, make_estimator
 from tirelake.models.dataset import FORCES
-from tirelake.models.registered import RegisteredRole, same_samples, train_registered
+from tirelake.models.fitting import FitPool, FitProgress, default_workers
+from tirelake.models.protocols import submit_protocols
+from tirelake.models.registered import RegisteredRole, same_samples, submit_registered
 
 PROTOCOLS = ("paper", "kfold", "grouped", "lodo")
 PIP_REQUIREMENTS = ["numpy==2.4.6", "scikit-learn==1.9.1", "skops==0.16.0", "torch==2.13.0", "polars==2.2.0"]
@@ -181,6 +183,92 @@ def _plain(value: Any) -> Any:
     return value
 
 
+@dataclass
+class PendingTraining:
+    """One (force, method) whose fits are queued in a pool: both roles, waiting to be finished."""
+
+    force: str
+    method: str
+    campaign: str
+    data_hash: str
+    dataset: Any  # the paper role's ForceDataset
+    whole: Any  # the registered role's
+    estimator: Any
+    protocols: dict[str, Any]  # name -> PendingProtocol
+    role: Any  # PendingRole
+    options: dict[str, Any]
+    started: float
+
+
+def submit_force_method(
+    force: str,
+    method: str,
+    table: tuple[pl.DataFrame, str, str],
+    params: dict[str, Any],
+    pool: FitPool | None = None,
+) -> PendingTraining:
+    """Build one (force, method)'s datasets and queue every fit of both roles in ``pool``."""
+    started = time.perf_counter()
+    train = _train_params(params)
+    if force not in FORCES:
+        raise BadInputError(f"unknown force {force!r}: choose one of {', '.join(FORCES)}")
+    frame, campaign, data_hash = table
+    axes = (train.get("axes") or {}).get(force)
+    layout = {"axes": axes} if axes else {}
+    dataset = dataset_for(frame, force, method, **layout)
+    estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
+    protocols = tuple(train.get("protocols") or PROTOCOLS)
+    pending = submit_protocols(dataset, estimator, protocols, _protocol_options(train), pool)
+    options = _registered_options(train)
+    whole = dataset_for(frame, force, method, maneuvers=options["maneuvers"], **layout)
+    role = submit_registered(
+        whole,
+        estimator,
+        n_splits=options["n_splits"],
+        random_state=int(train.get("random_state", 0)),
+        confidence=options["confidence"],
+        adaptive=options["adaptive"],
+        domain=options["domain"],
+        reuse=pending if same_samples(dataset, whole) else None,
+        pool=pool,
+    )
+    return PendingTraining(
+        force, method, campaign, data_hash, dataset, whole, estimator, pending, role, options, started
+    )
+
+
+def finish_force_method(
+    pending: PendingTraining,
+    *,
+    out_root: Path | None = None,
+    params: dict[str, Any] | None = None,
+    track: bool = True,
+    parent_run_id: str | None = None,
+) -> TrainResult:
+    """Wait for one (force, method)'s fits; write its outputs; log and register it in MLflow."""
+    all_params = params or load_params()
+    train = _train_params(all_params)
+    force, method, dataset, whole = pending.force, pending.method, pending.dataset, pending.whole
+    results = {name: p.result() for name, p in pending.protocols.items()}
+    role = pending.role.result()
+    model = role.model
+    out_dir = (out_root or resolve(train.get("out", "data/models"))) / f"{force}-{method}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = _summary(
+        force, method, pending.campaign, pending.data_hash, dataset, pending.estimator, results
+    )
+    summary["registered"] = _plain(role.summary(whole, pending.options["maneuvers"]))
+    _write_outputs(out_dir, summary, results, dataset, model, role)
+    result = TrainResult(
+        force, method, pending.campaign, summary, out_dir, notes=[r.note for r in results.values() if r.note],
+        registered=role,
+    )  # fmt: skip
+    if track:
+        _track(result, results, dataset, whole, model, all_params, pending.data_hash, parent_run_id)
+    result.seconds = time.perf_counter() - pending.started
+    return result
+
+
 def train_force_method(
     lake: Lake,
     force: str,
@@ -192,47 +280,15 @@ def train_force_method(
     track: bool = True,
     parent_run_id: str | None = None,
     table: tuple[pl.DataFrame, str, str] | None = None,
+    pool: FitPool | None = None,
 ) -> TrainResult:
     """Train and evaluate one (force, method); write its outputs; log and register it in MLflow."""
-    started = time.perf_counter()
     all_params = params or load_params()
-    train = _train_params(all_params)
-    if force not in FORCES:
-        raise BadInputError(f"unknown force {force!r}: choose one of {', '.join(FORCES)}")
-    frame, campaign, data_hash = table or revolutions_for(lake, campaign, _window_points(all_params))
-    axes = (train.get("axes") or {}).get(force)
-    layout = {"axes": axes} if axes else {}
-    dataset = dataset_for(frame, force, method, **layout)
-    estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
-    protocols = tuple(train.get("protocols") or PROTOCOLS)
-    results = evaluate(dataset, estimator, protocols, _protocol_options(train))
-    options = _registered_options(train)
-    whole = dataset_for(frame, force, method, maneuvers=options["maneuvers"], **layout)
-    reuse = results if same_samples(dataset, whole) else None
-    role = train_registered(
-        whole,
-        estimator,
-        n_splits=options["n_splits"],
-        random_state=int(train.get("random_state", 0)),
-        confidence=options["confidence"],
-        adaptive=options["adaptive"],
-        domain=options["domain"],
-        reuse=reuse,
+    table = table or revolutions_for(lake, campaign, _window_points(all_params))
+    pending = submit_force_method(force, method, table, all_params, pool)
+    return finish_force_method(
+        pending, out_root=out_root, params=all_params, track=track, parent_run_id=parent_run_id
     )
-    model = role.model
-    out_dir = (out_root or resolve(train.get("out", "data/models"))) / f"{force}-{method}"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    summary = _summary(force, method, campaign, data_hash, dataset, estimator, results)
-    summary["registered"] = _plain(role.summary(whole, options["maneuvers"]))
-    _write_outputs(out_dir, summary, results, dataset, model, role)
-    result = TrainResult(
-        force, method, campaign, summary, out_dir, notes=[r.note for r in results.values() if r.note],
-        registered=role,
-    )  # fmt: skip
-    if track:
-        _track(result, results, dataset, whole, model, all_params, data_hash, parent_run_id)
-    result.seconds = time.perf_counter() - started
-    return result
 
 
 def _summary(force, method, campaign, data_hash, dataset, estimator, results) -> dict[str, Any]:
@@ -431,23 +487,30 @@ def train_all(
     track: bool = True,
     parent_run_id: str | None = None,
     on_result: Callable[[TrainResult], None] | None = None,
+    on_progress: Callable[[FitProgress], None] | None = None,
+    workers: int | None = None,
 ) -> list[TrainResult]:
-    """Every (force, method) in turn, in this process (the estimators set process-wide thread counts)."""
+    """Every (force, method): all their fits queued at once in one ``FitPool``, finished in turn.
+
+    ``workers`` (default params.yaml ``train.workers``; 0 = one per core) fits run side by side;
+    while the pool fits the later pairs, this thread writes, logs and registers the earlier ones.
+    The outputs are the same for any number of workers (``models.fitting``).
+    """
     all_params = params or load_params()
+    train = _train_params(all_params)
     table = revolutions_for(lake, campaign, _window_points(all_params))
+    count = default_workers(train.get("workers", 0) if workers is None else workers)
     out: list[TrainResult] = []
-    for force in forces:
-        for method in methods:
+    with FitPool(count, on_progress) as pool:
+        pending = [
+            submit_force_method(force, method, table, all_params, pool)
+            for force in forces
+            for method in methods
+        ]
+        for job in pending:
             out.append(
-                train_force_method(
-                    lake,
-                    force,
-                    method,
-                    out_root=out_root,
-                    params=all_params,
-                    track=track,
-                    parent_run_id=parent_run_id,
-                    table=table,
+                finish_force_method(
+                    job, out_root=out_root, params=all_params, track=track, parent_run_id=parent_run_id
                 )
             )
             if on_result:
@@ -455,4 +518,12 @@ def train_all(
     return out
 
 
-__all__ = ["TrainResult", "revolutions_for", "train_all", "train_force_method"]
+__all__ = [
+    "PendingTraining",
+    "TrainResult",
+    "finish_force_method",
+    "revolutions_for",
+    "submit_force_method",
+    "train_all",
+    "train_force_method",
+]

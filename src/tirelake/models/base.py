@@ -73,9 +73,40 @@ def carve_validation(n: int, fraction: float, random_state: int | None) -> tuple
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 
 
+_PINNED = [0]  # open multi-worker FitPools (models.fitting): every library runs one thread per fit
+
+
+def threads_pinned() -> bool:
+    """True while a multi-worker ``FitPool`` runs fits side by side in threads.
+
+    The pool sets BLAS, OpenMP and torch to one thread each, once, for the whole process; the
+    per-estimator contexts below then change nothing. Were they to set and restore a process-wide
+    count from two threads at once, one fit could restore another's setting mid-fit.
+    """
+    return _PINNED[0] > 0
+
+
+def pin_threads(delta: int) -> None:
+    """Count a multi-worker pool in (+1) or out (-1); only ``models.fitting.FitPool`` calls it."""
+    _PINNED[0] += delta
+    if _PINNED[0] > 0:
+        _pin_torch()
+
+
+def _pin_torch() -> None:
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+
+
 def load_torch(optimizers: bool = True) -> None:
     """Import torch, and with ``optimizers`` the compiler stack its first optimizer imports."""
     import torch
+
+    if threads_pinned():
+        _pin_torch()
 
     if optimizers:
         import torch._dynamo  # noqa: F401  (torch.optim's add_param_group imports it on first use)
@@ -91,7 +122,7 @@ def torch_threads(n: int | None) -> Iterator[None]:
     """
     import torch
 
-    if n is None:
+    if n is None or threads_pinned():
         yield
         return
     before = torch.get_num_threads()
@@ -105,7 +136,7 @@ def torch_threads(n: int | None) -> Iterator[None]:
 @contextmanager
 def blas_threads(n: int | None) -> Iterator[None]:
     """Limit numpy's BLAS (OpenBLAS) to ``n`` threads for the block; None leaves it alone."""
-    if n is None:
+    if n is None or threads_pinned():
         yield
         return
     from threadpoolctl import threadpool_limits
@@ -120,6 +151,11 @@ class ForceEstimator(RegressorMixin, BaseEstimator):
     method: ClassVar[str] = ""
     needs_sequences: ClassVar[bool] = False  # True: X is (n, history, features)
     uses_validation: ClassVar[bool] = False  # True: early-stopped on the validation split
+
+    @property
+    def parallel_safe(self) -> bool:
+        """True when two fits may run at once in two threads and each give what it gives alone."""
+        return True
 
     @property
     def _ndim(self) -> int:
@@ -148,10 +184,13 @@ class ForceEstimator(RegressorMixin, BaseEstimator):
         start = time.perf_counter()
         self._load_framework()
         self.setup_seconds_ = time.perf_counter() - start
-        start, cpu = time.perf_counter(), time.process_time()
+        # CPU time of this fit: the process's (all its threads) when fits run one at a time, this
+        # thread's when a FitPool runs them side by side (each fit is then single-threaded).
+        clock = time.thread_time if threads_pinned() else time.process_time
+        start, cpu = time.perf_counter(), clock()
         self._fit_scaled(Xs, ys, Xvs, yvs)
         self.fit_seconds_ = time.perf_counter() - start
-        self.fit_cpu_seconds_ = time.process_time() - cpu  # all threads; tells load from work
+        self.fit_cpu_seconds_ = clock() - cpu  # tells load from work
         return self
 
     def predict(self, X: Any) -> np.ndarray:

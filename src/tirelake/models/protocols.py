@@ -29,6 +29,7 @@ turns them into MLflow metrics (``ProtocolResult.metrics``) and plots (``Protoco
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -39,6 +40,7 @@ from sklearn.base import clone
 from tirelake.errors import BadInputError
 from tirelake.models.base import ForceEstimator
 from tirelake.models.dataset import ForceDataset
+from tirelake.models.fitting import FitPool, pool_or_inline
 from tirelake.models.metrics import nrms, rmse
 
 PROTOCOL_NAMES = ("paper", "kfold", "grouped", "lodo")
@@ -148,19 +150,37 @@ class ProtocolResult:
         )
 
 
+@dataclass(frozen=True)
+class FoldPlan:
+    """One fold drawn, not yet fitted: which revolutions train, validate and test."""
+
+    fold: int
+    held_out: str
+    train: np.ndarray
+    val: np.ndarray
+    test: np.ndarray
+    note: str = ""
+
+
+@dataclass
+class ProtocolPlan:
+    """Every fold of one protocol, drawn before any is fitted (so the fits can run in any order)."""
+
+    protocol: str
+    folds: list[FoldPlan]
+    n_splits_requested: int
+    note: str = ""
+    keep_model: bool = False  # the paper split keeps its fitted estimator
+
+
 def _fit_fold(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    fold: int,
-    held_out: str,
-    train: np.ndarray,
-    val: np.ndarray,
-    test: np.ndarray,
-    note: str = "",
+    dataset: ForceDataset, estimator: ForceEstimator, plan: FoldPlan
 ) -> tuple[FoldResult, ForceEstimator]:
+    """Fit a fresh clone on the fold's training part; predict its test (and validation) part."""
+    train, val, test = plan.train, plan.val, plan.test
     if train.size == 0 or test.size == 0:
         raise BadInputError(
-            f"campaign {dataset.campaign!r}, {dataset.force}: fold {fold} ({held_out}) "
+            f"campaign {dataset.campaign!r}, {dataset.force}: fold {plan.fold} ({plan.held_out}) "
             "has an empty training or test set"
         )
     model = clone(estimator)
@@ -175,8 +195,8 @@ def _fit_fold(
         val_pred = model.predict(X[val])
         val_nrms, val_rmse = nrms(y[val], val_pred), rmse(y[val], val_pred)
     result = FoldResult(
-        fold=fold,
-        held_out=held_out,
+        fold=plan.fold,
+        held_out=plan.held_out,
         train_index=train,
         val_index=val,
         test_index=test,
@@ -188,10 +208,15 @@ def _fit_fold(
         measured=y[test].copy(),
         estimated=estimated,
         n_epochs=getattr(model, "n_epochs_", None),
-        note=note,
+        note=plan.note,
         train_cpu_seconds=float(model.fit_cpu_seconds_),
     )
     return result, model
+
+
+def fit_cost(dataset: ForceDataset, n_train: int) -> float:
+    """A fit's cost for scheduling and progress: its training inputs (samples × values per sample)."""
+    return float(n_train) * float(dataset.X[0].size)
 
 
 def _carve_rows(
@@ -223,15 +248,14 @@ def _carve_runs(
     return train[~is_val], train[is_val], ""
 
 
-def paper_split(
+def plan_paper(
     dataset: ForceDataset,
-    estimator: ForceEstimator,
     *,
     train_fraction: float = 0.70,
     val_fraction: float = 0.15,
     random_state: int = 0,
-) -> ProtocolResult:
-    """The paper's protocol: one random 70 / 15 / 15 split of revolutions; keeps the fitted model."""
+) -> ProtocolPlan:
+    """The paper's protocol: one random 70 / 15 / 15 split of revolutions."""
     n = len(dataset)
     if n < 7:
         raise BadInputError(
@@ -244,20 +268,13 @@ def paper_split(
     train, val, test = (
         np.sort(a) for a in (order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :])
     )
-    fold, model = _fit_fold(
-        dataset, estimator, 0, f"random {100 * (1 - train_fraction - val_fraction):.0f} %", train, val, test
-    )
-    return ProtocolResult("paper", dataset.force, estimator.method, [fold], 1, model=model)
+    held_out = f"random {100 * (1 - train_fraction - val_fraction):.0f} %"
+    return ProtocolPlan("paper", [FoldPlan(0, held_out, train, val, test)], 1, keep_model=True)
 
 
-def kfold(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    n_splits: int = 10,
-    val_fraction: float = 0.15,
-    random_state: int = 0,
-) -> ProtocolResult:
+def plan_kfold(
+    dataset: ForceDataset, *, n_splits: int = 10, val_fraction: float = 0.15, random_state: int = 0
+) -> ProtocolPlan:
     """The paper's 10-fold cross-validation over shuffled revolutions."""
     from sklearn.model_selection import KFold
 
@@ -267,19 +284,18 @@ def kfold(
     splitter = KFold(n_splits=n_splits, shuffle=True, random_state=random_state)
     for k, (train_all, test) in enumerate(splitter.split(dataset.y)):
         train, val = _carve_rows(train_all, val_fraction, rng)
-        folds.append(_fit_fold(dataset, estimator, k, "random fold", train, val, test)[0])
-    return ProtocolResult("kfold", dataset.force, estimator.method, folds, n_splits)
+        folds.append(FoldPlan(k, "random fold", train, val, test))
+    return ProtocolPlan("kfold", folds, n_splits)
 
 
-def grouped_kfold(
+def plan_grouped(
     dataset: ForceDataset,
-    estimator: ForceEstimator,
     *,
     n_splits: int = 10,
     val_fraction: float = 0.15,
     random_state: int = 0,
     few_groups: Literal["reduce", "error"] = "reduce",
-) -> ProtocolResult:
+) -> ProtocolPlan:
     """k-fold over whole runs (GroupKFold); with fewer runs than folds, one run per fold (see module doc)."""
     from sklearn.model_selection import GroupKFold
 
@@ -302,17 +318,11 @@ def grouped_kfold(
     for i, (train_all, test) in enumerate(GroupKFold(n_splits=k).split(dataset.y, groups=dataset.groups)):
         train, val, fold_note = _carve_runs(dataset, train_all, val_fraction, rng)
         runs = ", ".join(sorted(np.unique(dataset.groups[test]).tolist()))
-        folds.append(_fit_fold(dataset, estimator, i, f"runs {runs}", train, val, test, fold_note)[0])
-    return ProtocolResult("grouped", dataset.force, estimator.method, folds, n_splits, note=note)
+        folds.append(FoldPlan(i, f"runs {runs}", train, val, test, fold_note))
+    return ProtocolPlan("grouped", folds, n_splits, note=note)
 
 
-def leave_one_day_out(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    val_fraction: float = 0.15,
-    random_state: int = 0,
-) -> ProtocolResult:
+def plan_lodo(dataset: ForceDataset, *, val_fraction: float = 0.15, random_state: int = 0) -> ProtocolPlan:
     """One fold per test day: train on the other days, test on the held-out one."""
     days = np.unique(dataset.days)
     if days.size < 2:
@@ -327,8 +337,150 @@ def leave_one_day_out(
         test = np.flatnonzero(dataset.days == day)
         train_all = np.flatnonzero(dataset.days != day)
         train, val, note = _carve_runs(dataset, train_all, val_fraction, rng)
-        folds.append(_fit_fold(dataset, estimator, i, f"day {day}", train, val, test, note)[0])
-    return ProtocolResult("lodo", dataset.force, estimator.method, folds, int(days.size))
+        folds.append(FoldPlan(i, f"day {day}", train, val, test, note))
+    return ProtocolPlan("lodo", folds, int(days.size))
+
+
+@dataclass
+class PendingProtocol:
+    """A protocol whose folds are queued in a pool; ``result()`` waits for them."""
+
+    plan: ProtocolPlan
+    dataset: ForceDataset
+    method: str
+    futures: list[Future]
+
+    def result(self) -> ProtocolResult:
+        fitted = [f.result() for f in self.futures]
+        plan = self.plan
+        return ProtocolResult(
+            plan.protocol,
+            self.dataset.force,
+            self.method,
+            [fold for fold, _ in fitted],
+            plan.n_splits_requested,
+            note=plan.note,
+            model=fitted[0][1] if plan.keep_model else None,
+        )
+
+
+def submit(
+    plan: ProtocolPlan,
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    pool: FitPool | None = None,
+    label: str = "",
+) -> PendingProtocol:
+    """Queue every fold of ``plan`` in ``pool`` (none: fit them now, one by one)."""
+    pool = pool_or_inline(pool)
+    futures = [
+        pool.submit(
+            _fit_fold,
+            dataset,
+            estimator,
+            fold,
+            cost=fit_cost(dataset, fold.train.size),
+            label=f"{label or dataset.force + '-' + estimator.method} {plan.protocol} fold {fold.fold}",
+            safe=estimator.parallel_safe,
+        )
+        for fold in plan.folds
+    ]
+    return PendingProtocol(plan, dataset, estimator.method, futures)
+
+
+def paper_split(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    train_fraction: float = 0.70,
+    val_fraction: float = 0.15,
+    random_state: int = 0,
+) -> ProtocolResult:
+    """The paper's protocol: one random 70 / 15 / 15 split of revolutions; keeps the fitted model."""
+    plan = plan_paper(
+        dataset, train_fraction=train_fraction, val_fraction=val_fraction, random_state=random_state
+    )
+    return submit(plan, dataset, estimator).result()
+
+
+def kfold(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    n_splits: int = 10,
+    val_fraction: float = 0.15,
+    random_state: int = 0,
+) -> ProtocolResult:
+    """The paper's 10-fold cross-validation over shuffled revolutions."""
+    plan = plan_kfold(dataset, n_splits=n_splits, val_fraction=val_fraction, random_state=random_state)
+    return submit(plan, dataset, estimator).result()
+
+
+def grouped_kfold(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    n_splits: int = 10,
+    val_fraction: float = 0.15,
+    random_state: int = 0,
+    few_groups: Literal["reduce", "error"] = "reduce",
+) -> ProtocolResult:
+    """k-fold over whole runs (GroupKFold); with fewer runs than folds, one run per fold (see module doc)."""
+    plan = plan_grouped(
+        dataset,
+        n_splits=n_splits,
+        val_fraction=val_fraction,
+        random_state=random_state,
+        few_groups=few_groups,
+    )
+    return submit(plan, dataset, estimator).result()
+
+
+def leave_one_day_out(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    val_fraction: float = 0.15,
+    random_state: int = 0,
+) -> ProtocolResult:
+    """One fold per test day: train on the other days, test on the held-out one."""
+    plan = plan_lodo(dataset, val_fraction=val_fraction, random_state=random_state)
+    return submit(plan, dataset, estimator).result()
+
+
+def _fit_all(dataset: ForceDataset, estimator: ForceEstimator, train: np.ndarray, val: np.ndarray):
+    model = clone(estimator)
+    if val.size:
+        return model.fit(dataset.X[train], dataset.y[train], dataset.X[val], dataset.y[val])
+    return model.fit(dataset.X[train], dataset.y[train])
+
+
+def submit_fit_on_all(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    pool: FitPool | None = None,
+    *,
+    val_fraction: float = 0.15,
+    random_state: int = 0,
+) -> Future:
+    """Queue ``fit_on_all``'s fit; the future's result is the fitted estimator."""
+    everything = np.arange(len(dataset))
+    train, val = everything, np.empty(0, dtype=np.int64)
+    if type(estimator).uses_validation:
+        rng = np.random.default_rng(random_state)
+        fit, held, _ = _carve_runs(dataset, everything, val_fraction, rng)
+        if held.size:
+            train, val = fit, held
+    return pool_or_inline(pool).submit(
+        _fit_all,
+        dataset,
+        estimator,
+        train,
+        val,
+        cost=fit_cost(dataset, train.size),
+        label=f"{dataset.force}-{estimator.method} registered fit on all",
+        safe=estimator.parallel_safe,
+    )
 
 
 def fit_on_all(
@@ -343,18 +495,17 @@ def fit_on_all(
     An early-stopped estimator stops on whole runs carved from the samples, as in the grouped
     protocol (random revolutions with fewer than five runs); the others learn from all of them.
     """
-    model = clone(estimator)
-    if not type(estimator).uses_validation:
-        return model.fit(dataset.X, dataset.y)
-    rng = np.random.default_rng(random_state)
-    train, val, _ = _carve_runs(dataset, np.arange(len(dataset)), val_fraction, rng)
-    if val.size:
-        model.fit(dataset.X[train], dataset.y[train], dataset.X[val], dataset.y[val])
-    else:
-        model.fit(dataset.X, dataset.y)
-    return model
+    return submit_fit_on_all(
+        dataset, estimator, val_fraction=val_fraction, random_state=random_state
+    ).result()
 
 
+PLANS: dict[str, Callable[..., ProtocolPlan]] = {
+    "paper": plan_paper,
+    "kfold": plan_kfold,
+    "grouped": plan_grouped,
+    "lodo": plan_lodo,
+}
 PROTOCOLS: dict[str, Callable[..., ProtocolResult]] = {
     "paper": paper_split,
     "kfold": kfold,
@@ -363,15 +514,37 @@ PROTOCOLS: dict[str, Callable[..., ProtocolResult]] = {
 }
 
 
+def submit_protocols(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    protocols: Sequence[str] = PROTOCOL_NAMES,
+    options: dict[str, dict[str, Any]] | None = None,
+    pool: FitPool | None = None,
+) -> dict[str, PendingProtocol]:
+    """Draw every protocol's folds, then queue all their fits in ``pool``, the costliest first."""
+    unknown = [p for p in protocols if p not in PROTOCOLS]
+    if unknown:
+        raise BadInputError(f"unknown protocol(s) {', '.join(unknown)}: choose among {', '.join(PROTOCOLS)}")
+    options = options or {}
+    plans = {name: PLANS[name](dataset, **options.get(name, {})) for name in protocols}
+    return {name: submit(plan, dataset, estimator, pool) for name, plan in _costliest_first(plans)}
+
+
+def _costliest_first(plans: dict[str, ProtocolPlan]) -> list[tuple[str, ProtocolPlan]]:
+    """Protocols by their largest fold, so a pool's last fits are small ones (results keep their order)."""
+    return sorted(plans.items(), key=lambda item: -max(f.train.size for f in item[1].folds))
+
+
 def evaluate(
     dataset: ForceDataset,
     estimator: ForceEstimator,
     protocols: Sequence[str] = PROTOCOL_NAMES,
     options: dict[str, dict[str, Any]] | None = None,
+    pool: FitPool | None = None,
 ) -> dict[str, ProtocolResult]:
-    """Run several protocols side by side; ``options[name]`` are keyword arguments of that protocol."""
-    unknown = [p for p in protocols if p not in PROTOCOLS]
-    if unknown:
-        raise BadInputError(f"unknown protocol(s) {', '.join(unknown)}: choose among {', '.join(PROTOCOLS)}")
-    options = options or {}
-    return {name: PROTOCOLS[name](dataset, estimator, **options.get(name, {})) for name in protocols}
+    """Run several protocols side by side; ``options[name]`` are keyword arguments of that protocol.
+
+    With a multi-worker ``pool`` their fits run in parallel; the results are the same.
+    """
+    pending = submit_protocols(dataset, estimator, protocols, options, pool)
+    return {name: pending[name].result() for name in protocols}

@@ -29,6 +29,7 @@ out (domains fitted without them).
 
 from __future__ import annotations
 
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,8 +41,9 @@ from tirelake.models.base import ForceEstimator
 from tirelake.models.conformal import ConformalInterval, Coverage, held_out_coverage
 from tirelake.models.dataset import ForceDataset
 from tirelake.models.domain import InputDomain
+from tirelake.models.fitting import FitPool
 from tirelake.models.metrics import nrms
-from tirelake.models.protocols import ProtocolResult, fit_on_all, grouped_kfold, leave_one_day_out
+from tirelake.models.protocols import ProtocolResult, plan_grouped, plan_lodo, submit, submit_fit_on_all
 
 ROLE_PAPER = "paper"
 ROLE_REGISTERED = "registered"
@@ -146,6 +148,96 @@ def same_samples(a: ForceDataset, b: ForceDataset) -> bool:
     )
 
 
+@dataclass
+class PendingRole:
+    """The registered role's fits queued in a pool; ``result()`` waits, then calibrates the trust."""
+
+    dataset: ForceDataset
+    pending: dict[str, Any]  # protocol name -> PendingProtocol (or a finished one, reused)
+    model: Future
+    confidence: float
+    adaptive: bool
+    domain: dict[str, Any]
+    reused: tuple[str, ...]
+
+    def result(self) -> RegisteredRole:
+        dataset, confidence, adaptive = self.dataset, self.confidence, self.adaptive
+        results = {name: p.result() for name, p in self.pending.items()}
+        grouped = results["grouped"]
+        oof = np.full(len(dataset), np.nan)
+        for fold in grouped.folds:
+            oof[fold.test_index] = fold.estimated
+        if not np.isfinite(oof).all():
+            raise BadInputError(
+                f"campaign {dataset.campaign!r}, {dataset.force}: "
+                "the grouped folds do not cover every revolution"
+            )
+        y = dataset.y
+        model = self.model.result()
+        model.interval_ = ConformalInterval(confidence, adaptive).fit(y, oof)
+        model.domain_ = InputDomain(**self.domain).fit(dataset.X, dataset.groups)
+
+        folds = [f.test_index for f in grouped.folds]
+        coverage = {"grouped": held_out_coverage(y, oof, folds, confidence, adaptive=adaptive)}
+        frames = {"grouped": _frame(dataset, grouped, folds, y, oof, (confidence, adaptive), self.domain)}
+        shares = {"grouped": float(frames["grouped"]["out_of_domain"].mean())}
+        if "lodo" in results:
+            lodo = results["lodo"]
+            day_folds = [np.flatnonzero(dataset.days == dataset.days[f.test_index[0]]) for f in lodo.folds]
+            targets = [(f.measured, f.estimated) for f in lodo.folds]
+            coverage["lodo"] = held_out_coverage(y, oof, day_folds, confidence, targets, adaptive)
+            frames["lodo"] = _frame(dataset, lodo, day_folds, y, oof, (confidence, adaptive), self.domain)
+            shares["lodo"] = float(frames["lodo"]["out_of_domain"].mean())
+        return RegisteredRole(model, results, coverage, shares, self.reused, frames)
+
+
+@dataclass
+class _Finished:
+    """A protocol result already at hand, with the interface of a pending one."""
+
+    value: ProtocolResult
+
+    def result(self) -> ProtocolResult:
+        return self.value
+
+
+def submit_registered(
+    dataset: ForceDataset,
+    estimator: ForceEstimator,
+    *,
+    n_splits: int = 10,
+    random_state: int = 0,
+    confidence: float = 0.9,
+    adaptive: bool = False,
+    domain: dict[str, Any] | None = None,
+    reuse: dict[str, Any] | None = None,
+    pool: FitPool | None = None,
+) -> PendingRole:
+    """Queue the role's fits (runs and day held out, the fit on all runs) in ``pool``.
+
+    ``reuse``: the paper role's results on the *same* samples (Fz: the paper trains it on every
+    maneuver already), finished or pending; their grouped and lodo folds are taken over instead of
+    refitted.
+    """
+    pending: dict[str, Any] = {}
+    reused: list[str] = []
+    for name in ("grouped", "lodo"):
+        if reuse and name in reuse:
+            found = reuse[name]
+            pending[name] = found if hasattr(found, "result") else _Finished(found)
+            reused.append(name)
+    label = f"{dataset.force}-{estimator.method} registered"
+    if "grouped" not in pending:
+        plan = plan_grouped(dataset, n_splits=n_splits, random_state=random_state)
+        pending["grouped"] = submit(plan, dataset, estimator, pool, label)
+    if "lodo" not in pending and dataset.n_days >= 2:
+        pending["lodo"] = submit(
+            plan_lodo(dataset, random_state=random_state), dataset, estimator, pool, label
+        )
+    model = submit_fit_on_all(dataset, estimator, pool, random_state=random_state)
+    return PendingRole(dataset, pending, model, confidence, adaptive, dict(domain or {}), tuple(reused))
+
+
 def train_registered(
     dataset: ForceDataset,
     estimator: ForceEstimator,
@@ -156,49 +248,24 @@ def train_registered(
     adaptive: bool = False,
     domain: dict[str, Any] | None = None,
     reuse: dict[str, ProtocolResult] | None = None,
+    pool: FitPool | None = None,
 ) -> RegisteredRole:
     """Evaluate by runs and day held out, fit on all runs, calibrate the interval and the domain.
 
     ``reuse``: the paper role's results on the *same* samples (Fz: the paper trains it on every
     maneuver already); their grouped and lodo folds are taken over instead of refitted.
     """
-    domain_params = dict(domain or {})
-    results: dict[str, ProtocolResult] = {}
-    reused: list[str] = []
-    for name in ("grouped", "lodo"):
-        if reuse and name in reuse:
-            results[name] = reuse[name]
-            reused.append(name)
-    if "grouped" not in results:
-        results["grouped"] = grouped_kfold(dataset, estimator, n_splits=n_splits, random_state=random_state)
-    if "lodo" not in results and dataset.n_days >= 2:
-        results["lodo"] = leave_one_day_out(dataset, estimator, random_state=random_state)
-
-    grouped = results["grouped"]
-    oof = np.full(len(dataset), np.nan)
-    for fold in grouped.folds:
-        oof[fold.test_index] = fold.estimated
-    if not np.isfinite(oof).all():
-        raise BadInputError(
-            f"campaign {dataset.campaign!r}, {dataset.force}: the grouped folds do not cover every revolution"
-        )
-    y = dataset.y
-    model = fit_on_all(dataset, estimator, random_state=random_state)
-    model.interval_ = ConformalInterval(confidence, adaptive).fit(y, oof)
-    model.domain_ = InputDomain(**domain_params).fit(dataset.X, dataset.groups)
-
-    folds = [f.test_index for f in grouped.folds]
-    coverage = {"grouped": held_out_coverage(y, oof, folds, confidence, adaptive=adaptive)}
-    frames = {"grouped": _frame(dataset, grouped, folds, y, oof, (confidence, adaptive), domain_params)}
-    shares = {"grouped": float(frames["grouped"]["out_of_domain"].mean())}
-    if "lodo" in results:
-        lodo = results["lodo"]
-        day_folds = [np.flatnonzero(dataset.days == dataset.days[f.test_index[0]]) for f in lodo.folds]
-        targets = [(f.measured, f.estimated) for f in lodo.folds]
-        coverage["lodo"] = held_out_coverage(y, oof, day_folds, confidence, targets, adaptive)
-        frames["lodo"] = _frame(dataset, lodo, day_folds, y, oof, (confidence, adaptive), domain_params)
-        shares["lodo"] = float(frames["lodo"]["out_of_domain"].mean())
-    return RegisteredRole(model, results, coverage, shares, tuple(reused), frames)
+    return submit_registered(
+        dataset,
+        estimator,
+        n_splits=n_splits,
+        random_state=random_state,
+        confidence=confidence,
+        adaptive=adaptive,
+        domain=domain,
+        reuse=reuse,
+        pool=pool,
+    ).result()
 
 
 def _frame(
@@ -237,8 +304,10 @@ def _frame(
 __all__ = [
     "ROLE_PAPER",
     "ROLE_REGISTERED",
+    "PendingRole",
     "RegisteredRole",
     "pooled_nrms",
     "same_samples",
+    "submit_registered",
     "train_registered",
 ]

@@ -126,6 +126,10 @@ class RecurrentRegressor(ForceEstimator):
             raise BadInputError(f"unknown RNN preset {preset!r}: choose one of {', '.join(PRESETS)}")
         return cls(**{**PRESETS[preset], **overrides})
 
+    @property
+    def parallel_safe(self) -> bool:
+        return False  # torch's training seeds torch's process-wide generator (fork_rng)
+
     def _load_framework(self) -> None:
         load_torch()
 

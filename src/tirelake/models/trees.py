@@ -14,7 +14,8 @@ the paper-sized synthetic data (benchmarks/bench_train.py):
 * ``max_samples=0.7``: each tree on a 70 % bootstrap. Fz CPU time 2.5 s instead of 3.5–4 s
   (so the paper's 309 s → 1 % target holds even when only one core is free), at the cost of
   Fz 0.659 vs 0.662 %, Fy 4.34 vs 4.17 %; ``None`` gives the classic full-size bootstrap;
-* all cores (``n_jobs=-1``), as trees are independent.
+* all cores (``n_jobs=-1``), as trees are independent; one per fit when a ``FitPool`` runs
+  several fits side by side (the forest is the same).
 
 Every setting is a parameter (they come from params.yaml).
 
@@ -32,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from tirelake.models.base import ForceEstimator
+from tirelake.models.base import ForceEstimator, threads_pinned
 
 
 @contextmanager
@@ -45,6 +46,8 @@ def _openmp_threads(n: int | None) -> Iterator[None]:
     if n is None:
         yield
         return
+    # OpenMP's thread count is the calling thread's own setting, so this is safe inside a FitPool
+    # (and needed there: a pool thread starts with OpenMP's default, one thread per core).
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=n, user_api="openmp"):
@@ -85,9 +88,11 @@ class RandomForestForce(ForceEstimator):
             max_depth=self.max_depth,
             min_samples_leaf=self.min_samples_leaf,
             max_samples=self.max_samples,
-            n_jobs=self.n_jobs,
+            # in a FitPool each fit has one core; the trees (and so the forest) are the same either way
+            n_jobs=1 if threads_pinned() else self.n_jobs,
             random_state=self.random_state,
         ).fit(X, y)
+        self.model_.set_params(n_jobs=self.n_jobs)  # predictions use every core again
 
     def _predict_scaled(self, X: np.ndarray) -> np.ndarray:
         return self.model_.predict(X)

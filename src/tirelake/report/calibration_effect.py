@@ -14,7 +14,7 @@ is left out for its cost (its day-held-out NRMS on corrected windows is in the m
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,8 @@ import polars as pl
 
 from tirelake.errors import BadInputError
 from tirelake.models.dataset import FORCES
-from tirelake.models.protocols import evaluate
+from tirelake.models.fitting import FitPool, FitProgress
+from tirelake.models.protocols import submit_protocols
 from tirelake.models.registry import dataset_for, make_estimator
 
 METHODS = ("physics", "nn", "rf", "gbm")
@@ -54,15 +55,20 @@ def uncorrected(revolutions: pl.DataFrame, calibration: pl.DataFrame) -> pl.Data
     return pl.concat(out)
 
 
-def _nrms(frame: pl.DataFrame, force: str, method: str, train: dict[str, Any]) -> dict[str, float]:
+def _submit(frame: pl.DataFrame, force: str, method: str, train: dict[str, Any], pool: FitPool):
     axes = (train.get("axes") or {}).get(force)
     dataset = dataset_for(frame, force, method, **({"axes": axes} if axes else {}))
     estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
     seed = int(train.get("random_state", 0))
-    results = evaluate(dataset, estimator, PROTOCOLS, {p: {"random_state": seed} for p in PROTOCOLS})
+    return submit_protocols(
+        dataset, estimator, PROTOCOLS, {p: {"random_state": seed} for p in PROTOCOLS}, pool
+    )
+
+
+def _nrms(pending) -> dict[str, float]:
     return {
-        "paper": float(results["paper"].folds[0].test_nrms),
-        "lodo": float(results["lodo"].summary()["nrms_mean"]),
+        "paper": float(pending["paper"].result().folds[0].test_nrms),
+        "lodo": float(pending["lodo"].result().summary()["nrms_mean"]),
     }
 
 
@@ -72,18 +78,33 @@ def measure(
     train: dict[str, Any],
     methods: Sequence[str] = METHODS,
     forces: Sequence[str] = FORCES,
+    workers: int = 1,
+    on_progress: Callable[[FitProgress], None] | None = None,
 ) -> dict[str, Any]:
-    """NRMS (%) per force, method, protocol, on corrected and on uncorrected windows."""
+    """NRMS (%) per force, method, protocol, on corrected and on uncorrected windows.
+
+    Every fit is queued at once in one ``FitPool`` of ``workers`` threads (same numbers for any).
+    """
     if calibration.height == 0 or not calibration["corrected"].any():
         raise BadInputError("no run of the campaign was self-calibrated: nothing to compare")
     if not methods:
         raise BadInputError(f"no method to compare: train.methods holds none of {', '.join(METHODS)}")
     raw = uncorrected(revolutions, calibration)
     rows = []
-    for force in forces:
-        for method in methods:
-            corrected, as_read = _nrms(revolutions, force, method, train), _nrms(raw, force, method, train)
-            rows.append({"force": force, "method": method, "corrected": corrected, "uncorrected": as_read})
+    with FitPool(workers, on_progress) as pool:
+        pairs = [(force, method) for force in forces for method in methods]
+        pending = [
+            (_submit(revolutions, f, m, train, pool), _submit(raw, f, m, train, pool)) for f, m in pairs
+        ]
+        for (force, method), (corrected, as_read) in zip(pairs, pending, strict=True):
+            rows.append(
+                {
+                    "force": force,
+                    "method": method,
+                    "corrected": _nrms(corrected),
+                    "uncorrected": _nrms(as_read),
+                }
+            )
     return {
         "runs": calibration.height,
         "runs_corrected": int(calibration["corrected"].sum()),
