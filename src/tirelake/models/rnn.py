@@ -35,6 +35,8 @@ The fitted model stores numpy arrays only; the torch module is rebuilt on demand
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import time
 from typing import Any, ClassVar
 
@@ -60,6 +62,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "patience": 30,
     },
 }
+
+ENGINES = ("numba", "torch")
+CHUNK = 16  # consecutive samples kept together in a shuffled epoch (they share revolutions)
 
 
 def _build(n_features: int, cell: str, hidden: int, dense: int) -> Any:
@@ -104,6 +109,7 @@ class RecurrentRegressor(ForceEstimator):
         num_threads: int | None = 1,
         plateau_fraction: float | None = 0.5,
         plateau_retries: int = 2,
+        engine: str = "numba",
     ):
         self.cell = cell
         self.hidden = hidden
@@ -119,6 +125,7 @@ class RecurrentRegressor(ForceEstimator):
         self.num_threads = num_threads
         self.plateau_fraction = plateau_fraction
         self.plateau_retries = plateau_retries
+        self.engine = engine
 
     @classmethod
     def from_preset(cls, preset: str = "default", **overrides: Any) -> RecurrentRegressor:
@@ -127,7 +134,20 @@ class RecurrentRegressor(ForceEstimator):
         return cls(**{**PRESETS[preset], **overrides})
 
     def _load_framework(self) -> None:
-        load_torch()
+        if self.engine == "numba":
+            from tirelake.models import rnn_kernels
+
+            rnn_kernels.warm_up()  # compiled once per machine; loaded from the cache after that
+        else:
+            load_torch()
+
+    def _check_engine(self) -> None:
+        if self.engine not in ENGINES:
+            raise BadInputError(f"unknown engine {self.engine!r}: choose one of {', '.join(ENGINES)}")
+        if self.engine == "numba" and self.cell != "gru":
+            raise BadInputError(
+                f"the numba engine trains a GRU only, not cell={self.cell!r}: use engine='torch' for it"
+            )
 
     def _fit_scaled(
         self, X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None
@@ -136,6 +156,7 @@ class RecurrentRegressor(ForceEstimator):
             raise BadInputError(f"unknown recurrent cell {self.cell!r}: choose gru or lstm")
         if self.optimizer not in ("adam", "sgd"):
             raise BadInputError(f"unknown optimizer {self.optimizer!r}: choose adam or sgd")
+        self._check_engine()
         if X_val is None:
             train, val = carve_validation(X.shape[0], self.validation_fraction, self.random_state)
             X, X_val, y, y_val = X[train], X[val], y[train], y[val]
@@ -147,9 +168,18 @@ class RecurrentRegressor(ForceEstimator):
             float(self.learning_rate),
             0 if self.random_state is None else int(self.random_state),
         )
-        with torch_threads(self.num_threads):
+        if self.engine == "numba":
+            # no thread setting here: it is process-wide, and fits may run in parallel threads
+            train: Any = _NumbaTraining(self, X, y, X_val, y_val)
+            context: Any = contextlib.nullcontext()
+        else:
+            train, context = (
+                functools.partial(self._train, X, y, X_val, y_val),
+                torch_threads(self.num_threads),
+            )
+        with context:
             for attempt in range(int(self.plateau_retries) + 1):
-                best_val = self._train(X, y, X_val, y_val, learning_rate, seed)
+                best_val = train(learning_rate, seed)
                 self.restarts_ = attempt
                 if plateau is None or best_val < plateau:
                     break
@@ -164,7 +194,7 @@ class RecurrentRegressor(ForceEstimator):
         learning_rate: float,
         seed: int,
     ) -> float:
-        """One training from fresh weights; returns the best validation MSE (scaled)."""
+        """One torch training from fresh weights; returns the best validation MSE (scaled)."""
         import torch
 
         with torch.random.fork_rng(devices=[]):
@@ -234,3 +264,155 @@ class RecurrentRegressor(ForceEstimator):
 
         with torch_threads(self.num_threads), torch.no_grad():
             return self._module()(torch.from_numpy(X)).numpy().astype(np.float64)
+
+
+def dedupe_revolutions(X: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct revolutions ``U`` (n_u, F) of sequences ``X`` (n, T, F), and ``index`` (n, T).
+
+    ``U[index]`` is ``X`` exactly. Why: consecutive sequences of a run share 9 of their 10
+    revolutions, so the input projection of a revolution need be computed once, not 10 times.
+    Nothing is assumed about the order of ``X``: each row is hashed (its dot product with a fixed
+    random vector, in float64), equal hashes are taken as equal rows, and the result is checked
+    element by element; should two different rows ever share a hash, the rows are returned as they
+    are (no deduplication, still exact).
+    """
+    from tirelake.models import rnn_kernels
+
+    n, steps, features = X.shape
+    rows = np.ascontiguousarray(X.reshape(n * steps, features), dtype=np.float32)
+    hashes = np.empty(rows.shape[0])
+    rnn_kernels.row_hashes(rows, np.random.default_rng(seed).standard_normal(features), hashes)
+    _, first, inverse = np.unique(hashes, return_index=True, return_inverse=True)
+    unique = rows[first]
+    if np.array_equal(unique[inverse], rows):
+        return unique, inverse.reshape(n, steps).astype(np.int64)
+    return rows, np.arange(n * steps, dtype=np.int64).reshape(n, steps)
+
+
+def _kernel_order(w: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """The weights after W_ih in the kernels' order: b_ih, W_hh, b_hh, W_d, b_d, w_o, b_o."""
+    return (w[2], w[1], *w[3:])
+
+
+class _NumbaTraining:
+    """The numba engine for one fit: the deduplicated data and buffers; one call per attempt.
+
+    Per batch: the batch's distinct revolutions (``batch_rows``), their projections
+    P = U_b·W_ihᵀ in numpy's BLAS, one kernel call for the recurrence, the loss and every gradient
+    but W_ih's (``forward_backward``), W_ih's as dPᵀ·U_b in BLAS, and the optimizer's step on the
+    flat weight vector. Batches are cut from an order that shuffles chunks of ``CHUNK``
+    consecutive samples (not single samples), so a batch of 128 reads about 8 × (16 + 9)
+    distinct revolutions instead of 1280.
+    """
+
+    def __init__(
+        self, est: RecurrentRegressor, X: np.ndarray, y: np.ndarray, X_val: np.ndarray, y_val: np.ndarray
+    ) -> None:
+        self.est = est
+        self.U, self.index = dedupe_revolutions(X)
+        self.U_val, self.index_val = dedupe_revolutions(X_val)
+        self.y = np.ascontiguousarray(y, dtype=np.float32)
+        self.y_val = np.asarray(y_val, dtype=np.float64)
+        features, steps = X.shape[-1], X.shape[1]
+        hidden, dense = int(est.hidden), int(est.dense)
+        h3 = 3 * hidden
+        self.layout = [  # torch's state_dict names, shapes and default uniform bounds, in order
+            ("rnn.weight_ih_l0", (h3, features), hidden),
+            ("rnn.weight_hh_l0", (h3, hidden), hidden),
+            ("rnn.bias_ih_l0", (h3,), hidden),
+            ("rnn.bias_hh_l0", (h3,), hidden),
+            ("dense.weight", (dense, hidden), hidden),
+            ("dense.bias", (dense,), hidden),
+            ("out.weight", (1, dense), dense),
+            ("out.bias", (1,), dense),
+        ]
+        self.size = sum(int(np.prod(shape)) for _, shape, _ in self.layout)
+        bs = max(1, int(est.batch_size))
+        self.batch_size = bs
+        self.mark = np.full(self.U.shape[0], -1, dtype=np.int64)
+        self.rows = np.empty(bs * steps, dtype=np.int64)
+        self.local = np.empty((bs, steps), dtype=np.int64)
+        self.P = np.empty((bs * steps, h3), dtype=np.float32)
+        self.g_p = np.empty_like(self.P)
+        self.P_val = np.empty((self.U_val.shape[0], h3), dtype=np.float32)
+        self.out_val = np.empty(self.index_val.shape[0], dtype=np.float32)
+
+    def _views(self, flat: np.ndarray) -> list[np.ndarray]:
+        out, offset = [], 0
+        for _, shape, _ in self.layout:
+            size = int(np.prod(shape))
+            out.append(flat[offset : offset + size].reshape(shape))
+            offset += size
+        return out
+
+    def _init(self, rng: np.random.Generator) -> np.ndarray:
+        """torch's defaults: GRU and Linear weights and biases uniform in ±1/sqrt(fan_in or hidden)."""
+        parts = [
+            rng.uniform(-1.0 / np.sqrt(bound), 1.0 / np.sqrt(bound), shape).astype(np.float32).ravel()
+            for _, shape, bound in self.layout
+        ]
+        return np.concatenate(parts)
+
+    def _order(self, rng: np.random.Generator) -> np.ndarray:
+        n = self.index.shape[0]
+        chunks = rng.permutation(-(-n // CHUNK))
+        order = (chunks[:, None] * CHUNK + np.arange(CHUNK)[None, :]).ravel()
+        return np.ascontiguousarray(order[order < n])
+
+    def _validation_mse(self, w: list[np.ndarray]) -> float:
+        from tirelake.models import rnn_kernels
+
+        np.matmul(self.U_val, w[0].T, out=self.P_val)
+        rnn_kernels.forward(self.P_val, self.index_val, *_kernel_order(w), self.out_val)
+        return float(np.mean((self.out_val - self.y_val) ** 2))
+
+    def __call__(self, learning_rate: float, seed: int) -> float:
+        """One training from fresh weights; returns the best validation MSE (scaled)."""
+        from tirelake.models import rnn_kernels
+
+        est = self.est
+        rng = np.random.default_rng(seed)
+        flat = self._init(rng)
+        grad = np.zeros_like(flat)
+        w, g = self._views(flat), self._views(grad)
+        kw, kg = _kernel_order(w), _kernel_order(g)
+        adam = est.optimizer == "adam"
+        m, v = np.zeros_like(flat), np.zeros_like(flat)
+        step = 0
+        U, index, y, bs = self.U, self.index, self.y, self.batch_size
+        best = flat.copy()
+        best_val, best_epoch, epoch = float("inf"), 0, 0
+        val_curve: list[float] = []
+        seconds: list[float] = []
+        start = time.perf_counter()
+        for epoch in range(est.max_epochs):
+            order = self._order(rng)
+            for lo in range(0, order.shape[0], bs):
+                ids = order[lo : lo + bs]
+                k = rnn_kernels.batch_rows(index, ids, self.mark, self.rows, self.local)
+                batch = U[self.rows[:k]]
+                np.matmul(batch, w[0].T, out=self.P[:k])
+                rnn_kernels.forward_backward(self.P, self.local, ids, y, k, *kw, self.g_p, *kg)
+                np.matmul(self.g_p[:k].T, batch, out=g[0])
+                step += 1
+                if adam:
+                    rnn_kernels.adam_step(flat, grad, m, v, learning_rate, 0.9, 0.999, 1e-8, step)
+                else:
+                    flat -= np.float32(learning_rate) * grad
+            val = self._validation_mse(w)
+            val_curve.append(val)
+            seconds.append(time.perf_counter() - start)
+            if val < best_val:
+                best_val, best_epoch = val, epoch
+                np.copyto(best, flat)
+            elif est.patience is not None and epoch - best_epoch >= est.patience:
+                break
+            if est.max_seconds is not None and seconds[-1] >= est.max_seconds:
+                break
+        est.state_ = {name: a.copy() for (name, _, _), a in zip(self.layout, self._views(best), strict=True)}
+        est.best_epoch_ = best_epoch
+        est.n_epochs_ = epoch + 1
+        est.history_ = {"val_mse_scaled": np.array(val_curve), "seconds": np.array(seconds)}
+        est.learning_rate_ = learning_rate
+        est._net = None
+        return best_val
