@@ -295,7 +295,7 @@ import sys, numpy as np
 from tirelake.models.rnn import RecurrentRegressor
 assert "torch._dynamo" not in sys.modules
 X = np.random.default_rng(0).random((40, 10, 6), dtype=np.float32)
-est = RecurrentRegressor(max_epochs=1).fit(X, X[:, -1, 0])
+est = RecurrentRegressor(max_epochs=1, engine="torch").fit(X, X[:, -1, 0])
 assert "torch._dynamo" in sys.modules
 print(est.setup_seconds_, est.fit_seconds_)
 """

@@ -55,12 +55,12 @@ def test_kernel_gradients_equal_autograd(shared):
 
     ids = rng.permutation(n)[:20]  # a batch in any order, not all samples
     k = kernels.batch_rows(train.index, ids, train.mark, train.rows, train.local)
-    batch = train.U[train.rows[:k]]
-    np.matmul(batch, w[0].T, out=train.P[:k])
+    kernels.project(train.U, train.rows, k, w[0], train.P)
+    np.testing.assert_allclose(train.P[:k], train.U[train.rows[:k]] @ w[0].T, rtol=1e-5, atol=1e-6)
     loss = kernels.forward_backward(
         train.P, train.local, ids, train.y, k, *_kernel_order(w), train.g_p, *_kernel_order(g)
     )
-    np.matmul(train.g_p[:k].T, batch, out=g[0])
+    kernels.project_grad(train.g_p, train.U, train.rows, k, g[0])
     assert (train.mark == -1).all()
 
     torch.manual_seed(0)
@@ -68,7 +68,9 @@ def test_kernel_gradients_equal_autograd(shared):
     names = [name for name, _, _ in train.layout]
     assert list(net.state_dict()) == names
     assert [tuple(v.shape) for v in net.state_dict().values()] == [a.shape for a in w]
-    net.load_state_dict({name: torch.from_numpy(a.astype(np.float64)) for name, a in zip(names, w, strict=True)})
+    net.load_state_dict(
+        {name: torch.from_numpy(a.astype(np.float64)) for name, a in zip(names, w, strict=True)}
+    )
     xt = torch.from_numpy(X[ids].astype(np.float64))
     expected_loss = torch.mean((net(xt) - torch.from_numpy(y[ids].astype(np.float64))) ** 2)
     expected_loss.backward()
@@ -76,13 +78,17 @@ def test_kernel_gradients_equal_autograd(shared):
     for name, (_, param), mine in zip(names, net.named_parameters(), g, strict=True):
         expected = param.grad.numpy()
         assert np.abs(expected).max() > 1e-4, name  # a gradient worth comparing
-        np.testing.assert_allclose(mine, expected, rtol=2e-4, atol=2e-6 * np.abs(expected).max(), err_msg=name)
+        np.testing.assert_allclose(
+            mine, expected, rtol=2e-4, atol=2e-6 * np.abs(expected).max(), err_msg=name
+        )
 
     out = np.empty(n, np.float32)
     P_all = train.U @ w[0].T
     kernels.forward(P_all, train.index, *_kernel_order(w), out)
     with torch.no_grad():
-        np.testing.assert_allclose(out, net(torch.from_numpy(X.astype(np.float64))).numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            out, net(torch.from_numpy(X.astype(np.float64))).numpy(), rtol=1e-5, atol=1e-6
+        )
 
 
 def test_dedupe_reconstructs_the_input_exactly():
@@ -111,8 +117,12 @@ def test_dedupe_falls_back_to_the_rows_on_a_hash_collision(monkeypatch):
 
 @pytest.fixture(scope="module")
 def fz_rnn():
-    """Free-rolling Fz sequences (18 runs × 20 revolutions) and a 70 / 15 / 15 split."""
-    ds = dataset_for(synthetic_revolutions(SyntheticLayout(360, 0, 0), seed=11), "Fz", "rnn")
+    """Free-rolling Fz sequences (54 runs × 20 revolutions) and a 70 / 15 / 15 split.
+
+    Larger than test_estimators' campaign: on 89 training sequences some seeds (of either engine)
+    sit on the mean-predictor plateau for the whole small budget.
+    """
+    ds = dataset_for(synthetic_revolutions(SyntheticLayout(1080, 0, 0), seed=11), "Fz", "rnn")
     order = np.random.default_rng(0).permutation(len(ds))
     a, b = int(0.7 * len(ds)), int(0.85 * len(ds))
     tr, va, te = (np.sort(i) for i in (order[:a], order[a:b], order[b:]))
@@ -146,7 +156,7 @@ def test_numba_fit_learns_and_is_deterministic(fz_rnn):
 
 
 def test_two_fits_in_two_threads_equal_the_sequential_ones(fz_rnn):
-    ds, tr, va, te = fz_rnn
+    ds, tr, va, _ = fz_rnn
     params = [{"random_state": 0}, {"random_state": 3, "optimizer": "sgd", "learning_rate": 0.1}]
     alone = [_fit(ds, tr, va, **p) for p in params]
     together: list = [None, None]

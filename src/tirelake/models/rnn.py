@@ -335,6 +335,7 @@ class _NumbaTraining:
         self.P = np.empty((bs * steps, h3), dtype=np.float32)
         self.g_p = np.empty_like(self.P)
         self.P_val = np.empty((self.U_val.shape[0], h3), dtype=np.float32)
+        self.all_val = np.arange(self.U_val.shape[0], dtype=np.int64)
         self.out_val = np.empty(self.index_val.shape[0], dtype=np.float32)
 
     def _views(self, flat: np.ndarray) -> list[np.ndarray]:
@@ -362,7 +363,7 @@ class _NumbaTraining:
     def _validation_mse(self, w: list[np.ndarray]) -> float:
         from tirelake.models import rnn_kernels
 
-        np.matmul(self.U_val, w[0].T, out=self.P_val)
+        rnn_kernels.project(self.U_val, self.all_val, self.U_val.shape[0], w[0], self.P_val)
         rnn_kernels.forward(self.P_val, self.index_val, *_kernel_order(w), self.out_val)
         return float(np.mean((self.out_val - self.y_val) ** 2))
 
@@ -390,10 +391,9 @@ class _NumbaTraining:
             for lo in range(0, order.shape[0], bs):
                 ids = order[lo : lo + bs]
                 k = rnn_kernels.batch_rows(index, ids, self.mark, self.rows, self.local)
-                batch = U[self.rows[:k]]
-                np.matmul(batch, w[0].T, out=self.P[:k])
+                rnn_kernels.project(U, self.rows, k, w[0], self.P)
                 rnn_kernels.forward_backward(self.P, self.local, ids, y, k, *kw, self.g_p, *kg)
-                np.matmul(self.g_p[:k].T, batch, out=g[0])
+                rnn_kernels.project_grad(self.g_p, U, self.rows, k, g[0])
                 step += 1
                 if adam:
                     rnn_kernels.adam_step(flat, grad, m, v, learning_rate, 0.9, 0.999, 1e-8, step)

@@ -74,41 +74,135 @@ def batch_rows(
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def project(U: np.ndarray, rows: np.ndarray, n_rows: int, w_ih: np.ndarray, P: np.ndarray) -> None:
+    """``P[i] = W_ih · U[rows[i]]`` for the first ``n_rows`` rows (no bias: the cells add b_ih).
+
+    Compiled rather than numpy's BLAS: these are (≈150 × 213) · (213 × 30) products, which
+    OpenBLAS splits over its threads; on the shared 2-core machine that made each 50–100x slower
+    (7 ms instead of 70 µs), and a thread pool of fits would fight over the same BLAS threads.
+    One thread each, here, also keeps a fit's arithmetic independent of what else runs.
+    """
+    h3, features = w_ih.shape
+    for i in range(n_rows):
+        u = U[rows[i]]
+        for c in range(h3):
+            acc = np.float32(0.0)
+            for f in range(features):
+                acc += w_ih[c, f] * u[f]
+            P[i, c] = acc
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def project_grad(g_p: np.ndarray, U: np.ndarray, rows: np.ndarray, n_rows: int, g_w_ih: np.ndarray) -> None:
+    """``g_w_ih = Σ_i g_p[i] ⊗ U[rows[i]]`` over the first ``n_rows`` rows (∂loss/∂W_ih)."""
+    h3, features = g_w_ih.shape
+    g_w_ih[:] = 0.0
+    for i in range(n_rows):  # float32 sums of ≈ 150 terms: float64 here cost 1.7x and changed nothing
+        u = U[rows[i]]
+        for c in range(h3):
+            g = g_p[i, c]
+            for f in range(features):
+                g_w_ih[c, f] += g * u[f]
+
+
+BLOCK = 128  # samples advanced together: the inner loops run over them (vectorised)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _sigmoid(x: np.float32) -> np.float32:
     return np.float32(1.0) / (np.float32(1.0) + np.exp(-x))
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _cell(
-    p: np.ndarray,
+def _tanh(x: np.float32) -> np.float32:
+    """tanh as 2σ(2x) − 1: one ``exp`` (libm's float32 ``tanh`` was 4x slower here)."""
+    return np.float32(2.0) / (np.float32(1.0) + np.exp(np.float32(-2.0) * x)) - np.float32(1.0)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _forward_block(
+    P: np.ndarray,
+    index: np.ndarray,
+    s0: int,
+    nb: int,
     b_ih: np.ndarray,
     w_hh: np.ndarray,
     b_hh: np.ndarray,
-    h: np.ndarray,
-    a: np.ndarray,
+    hs: np.ndarray,
     r: np.ndarray,
     z: np.ndarray,
-    n: np.ndarray,
+    nn: np.ndarray,
     hn: np.ndarray,
-    h_next: np.ndarray,
+    pt: np.ndarray,
+    a: np.ndarray,
 ) -> None:
-    """One GRU step from projected input ``p`` (3H) and state ``h``: gates into r, z, n, hn; h'."""
-    hidden = h.shape[0]
-    for j in range(3 * hidden):
-        acc = b_hh[j]
-        for k in range(hidden):
-            acc += w_hh[j, k] * h[k]
-        a[j] = acc
+    """The recurrence of samples ``s0 … s0 + nb − 1`` (rows of ``index``), all steps.
+
+    Sample-minor buffers (hs: (T + 1, H, B); r, z, n, hn = W_hn h + b_hn: (T, H, B); scratch pt
+    and a: (3H, B)), so every inner loop runs over the block's samples and vectorises; the
+    products by W_hh are H × 3H such loops.
+    """
+    steps = index.shape[1]
+    hidden = w_hh.shape[1]
+    h3 = 3 * hidden
+    one = np.float32(1.0)
     for k in range(hidden):
-        rk = _sigmoid(p[k] + b_ih[k] + a[k])
-        zk = _sigmoid(p[hidden + k] + b_ih[hidden + k] + a[hidden + k])
-        hnk = a[2 * hidden + k]
-        nk = np.tanh(p[2 * hidden + k] + b_ih[2 * hidden + k] + rk * hnk)
-        r[k] = rk
-        z[k] = zk
-        n[k] = nk
-        hn[k] = hnk
-        h_next[k] = (np.float32(1.0) - zk) * nk + zk * h[k]
+        for s in range(nb):
+            hs[0, k, s] = 0.0
+    for t in range(steps):
+        for s in range(nb):
+            row = index[s0 + s, t]
+            for c in range(h3):
+                pt[c, s] = P[row, c] + b_ih[c]
+        for j in range(h3):
+            bj = b_hh[j]
+            for s in range(nb):
+                a[j, s] = bj
+            for k in range(hidden):
+                wjk = w_hh[j, k]
+                for s in range(nb):
+                    a[j, s] += wjk * hs[t, k, s]
+        for k in range(hidden):
+            for s in range(nb):
+                rk = _sigmoid(pt[k, s] + a[k, s])
+                zk = _sigmoid(pt[hidden + k, s] + a[hidden + k, s])
+                hnk = a[2 * hidden + k, s]
+                nk = _tanh(pt[2 * hidden + k, s] + rk * hnk)
+                r[t, k, s] = rk
+                z[t, k, s] = zk
+                nn[t, k, s] = nk
+                hn[t, k, s] = hnk
+                hs[t + 1, k, s] = (one - zk) * nk + zk * hs[t, k, s]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _dense_block(
+    h_last: np.ndarray,
+    nb: int,
+    w_d: np.ndarray,
+    b_d: np.ndarray,
+    w_o: np.ndarray,
+    b_o: np.ndarray,
+    s_d: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """The logistic dense layer (into ``s_d``, (D, B)) and the linear output (``out``, (B,))."""
+    hidden = h_last.shape[0]
+    for s in range(nb):
+        out[s] = b_o[0]
+    for u in range(w_d.shape[0]):
+        bu = b_d[u]
+        for s in range(nb):
+            s_d[u, s] = bu
+        for k in range(hidden):
+            wuk = w_d[u, k]
+            for s in range(nb):
+                s_d[u, s] += wuk * h_last[k, s]
+        wo = w_o[0, u]
+        for s in range(nb):
+            sig = _sigmoid(s_d[u, s])
+            s_d[u, s] = sig
+            out[s] += wo * sig
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -127,24 +221,19 @@ def forward(
     """The network's output for every sample: ``index`` (n, T) are rows of ``P`` (projections)."""
     n_samples, steps = index.shape
     hidden = w_hh.shape[1]
-    dense = w_d.shape[0]
-    h = np.zeros(hidden, np.float32)
-    h_next = np.empty(hidden, np.float32)
-    a = np.empty(3 * hidden, np.float32)
-    r, z = np.empty(hidden, np.float32), np.empty(hidden, np.float32)
-    nn, hn = np.empty(hidden, np.float32), np.empty(hidden, np.float32)
-    for s in range(n_samples):
-        h[:] = 0.0
-        for t in range(steps):
-            _cell(P[index[s, t]], b_ih, w_hh, b_hh, h, a, r, z, nn, hn, h_next)
-            h[:] = h_next
-        o = b_o[0]
-        for u in range(dense):
-            acc = b_d[u]
-            for k in range(hidden):
-                acc += w_d[u, k] * h[k]
-            o += w_o[0, u] * _sigmoid(acc)
-        out[s] = o
+    h3 = 3 * hidden
+    hs = np.empty((steps + 1, hidden, BLOCK), np.float32)
+    r, z = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
+    nn, hn = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
+    pt, a = np.empty((h3, BLOCK), np.float32), np.empty((h3, BLOCK), np.float32)
+    s_d = np.empty((w_d.shape[0], BLOCK), np.float32)
+    o = np.empty(BLOCK, np.float32)
+    for s0 in range(0, n_samples, BLOCK):
+        nb = min(BLOCK, n_samples - s0)
+        _forward_block(P, index, s0, nb, b_ih, w_hh, b_hh, hs, r, z, nn, hn, pt, a)
+        _dense_block(hs[steps], nb, w_d, b_d, w_o, b_o, s_d, o)
+        for s in range(nb):
+            out[s0 + s] = o[s]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -176,9 +265,9 @@ def forward_backward(
     ``local[s, t]`` of ``P`` (the first ``n_rows`` rows are used). ``g_p[:n_rows]`` receives
     ∂loss/∂P, summed over every (sample, step) that reads a row, so that ∂loss/∂W_ih = g_pᵀ·U and
     ∂loss/∂b_ih (``g_b_ih``) is its column sum. The other ``g_*`` are overwritten with the
-    gradients of the weights of the same names. Back-propagation through time, one sample at a
-    time: its forward states (T × H each of r, z, n, W_hn h + b_hn, and the T + 1 states h) are
-    kept in scratch buffers and read backwards right after.
+    gradients of the weights of the same names. Back-propagation through time over blocks of
+    ``BLOCK`` samples advanced together: a block's forward states (r, z, n, W_hn h + b_hn and
+    the T + 1 states h) are kept and read backwards right after.
     """
     n_samples = ids.shape[0]
     steps = local.shape[1]
@@ -195,69 +284,87 @@ def forward_backward(
     acc_b_d = np.zeros(dense)
     acc_w_o = np.zeros(dense)
     acc_b_o = 0.0
-    hs = np.zeros((steps + 1, hidden), np.float32)
-    r, z = np.empty((steps, hidden), np.float32), np.empty((steps, hidden), np.float32)
-    nn, hn = np.empty((steps, hidden), np.float32), np.empty((steps, hidden), np.float32)
-    a = np.empty(h3, np.float32)
-    s_d = np.empty(dense, np.float32)
-    da_d = np.empty(dense, np.float32)
-    dh = np.empty(hidden, np.float32)
-    dh_prev = np.empty(hidden, np.float32)
-    gh = np.empty(h3, np.float32)
+    hs = np.empty((steps + 1, hidden, BLOCK), np.float32)
+    r, z = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
+    nn, hn = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
+    pt, a = np.empty((h3, BLOCK), np.float32), np.empty((h3, BLOCK), np.float32)
+    s_d, da_d = np.empty((dense, BLOCK), np.float32), np.empty((dense, BLOCK), np.float32)
+    o, d_out = np.empty(BLOCK, np.float32), np.empty(BLOCK, np.float32)
+    dh, dh_prev = np.empty((hidden, BLOCK), np.float32), np.empty((hidden, BLOCK), np.float32)
+    gp, gh = np.empty((h3, BLOCK), np.float32), np.empty((h3, BLOCK), np.float32)
     scale = np.float32(2.0 / n_samples)
     loss = 0.0
-    for s in range(n_samples):
-        for t in range(steps):
-            _cell(P[local[s, t]], b_ih, w_hh, b_hh, hs[t], a, r[t], z[t], nn[t], hn[t], hs[t + 1])
+    for s0 in range(0, n_samples, BLOCK):
+        nb = min(BLOCK, n_samples - s0)
+        _forward_block(P, local, s0, nb, b_ih, w_hh, b_hh, hs, r, z, nn, hn, pt, a)
         h_last = hs[steps]
-        o = b_o[0]
+        _dense_block(h_last, nb, w_d, b_d, w_o, b_o, s_d, o)
+        total = 0.0
+        for s in range(nb):
+            err = o[s] - y[ids[s0 + s]]
+            loss += np.float64(err) * np.float64(err)
+            d_out[s] = scale * err
+            total += d_out[s]
+        acc_b_o += total
         for u in range(dense):
-            acc = b_d[u]
+            wo = w_o[0, u]
+            total = 0.0
+            for s in range(nb):
+                total += d_out[s] * s_d[u, s]
+                da_d[u, s] = d_out[s] * wo * s_d[u, s] * (one - s_d[u, s])
+            acc_w_o[u] += total
+            total = 0.0
+            for s in range(nb):
+                total += da_d[u, s]
+            acc_b_d[u] += total
             for k in range(hidden):
-                acc += w_d[u, k] * h_last[k]
-            s_d[u] = _sigmoid(acc)
-            o += w_o[0, u] * s_d[u]
-        err = o - y[ids[s]]
-        loss += np.float64(err) * np.float64(err)
-        d_out = scale * err
-        acc_b_o += d_out
-        for u in range(dense):
-            acc_w_o[u] += d_out * s_d[u]
-            da_d[u] = d_out * w_o[0, u] * s_d[u] * (one - s_d[u])
-            acc_b_d[u] += da_d[u]
-            for k in range(hidden):
-                acc_w_d[u, k] += da_d[u] * h_last[k]
+                total = 0.0
+                for s in range(nb):
+                    total += da_d[u, s] * h_last[k, s]
+                acc_w_d[u, k] += total
         for k in range(hidden):
-            acc = np.float32(0.0)
+            for s in range(nb):
+                dh[k, s] = 0.0
             for u in range(dense):
-                acc += w_d[u, k] * da_d[u]
-            dh[k] = acc
+                wuk = w_d[u, k]
+                for s in range(nb):
+                    dh[k, s] += wuk * da_d[u, s]
         for t in range(steps - 1, -1, -1):
-            row = local[s, t]
-            h_prev = hs[t]
             for k in range(hidden):
-                dhk = dh[k]
-                rk, zk, nk, hnk = r[t, k], z[t, k], nn[t, k], hn[t, k]
-                da_n = dhk * (one - zk) * (one - nk * nk)
-                da_z = dhk * (h_prev[k] - nk) * zk * (one - zk)
-                da_r = da_n * hnk * rk * (one - rk)
-                g_p[row, k] += da_r
-                g_p[row, hidden + k] += da_z
-                g_p[row, 2 * hidden + k] += da_n
-                gh[k] = da_r
-                gh[hidden + k] = da_z
-                gh[2 * hidden + k] = da_n * rk  # ∂ / ∂(W_hn h + b_hn)
-                dh_prev[k] = dhk * zk
+                for s in range(nb):
+                    dhk = dh[k, s]
+                    rk, zk, nk, hnk = r[t, k, s], z[t, k, s], nn[t, k, s], hn[t, k, s]
+                    da_n = dhk * (one - zk) * (one - nk * nk)
+                    da_z = dhk * (hs[t, k, s] - nk) * zk * (one - zk)
+                    da_r = da_n * hnk * rk * (one - rk)
+                    gp[k, s] = da_r
+                    gp[hidden + k, s] = da_z
+                    gp[2 * hidden + k, s] = da_n
+                    gh[k, s] = da_r
+                    gh[hidden + k, s] = da_z
+                    gh[2 * hidden + k, s] = da_n * rk  # ∂ / ∂(W_hn h + b_hn)
+                    dh_prev[k, s] = dhk * zk
+            for s in range(nb):
+                row = local[s0 + s, t]
+                for c in range(h3):
+                    g_p[row, c] += gp[c, s]
             for j in range(h3):
-                gj = gh[j]
-                acc_b_hh[j] += gj
+                total = 0.0
+                for s in range(nb):
+                    total += gh[j, s]
+                acc_b_hh[j] += total
                 for k in range(hidden):
-                    acc_w_hh[j, k] += gj * h_prev[k]
+                    total = 0.0
+                    for s in range(nb):
+                        total += gh[j, s] * hs[t, k, s]
+                    acc_w_hh[j, k] += total
             for k in range(hidden):
-                acc = dh_prev[k]
+                for s in range(nb):
+                    dh[k, s] = dh_prev[k, s]
                 for j in range(h3):
-                    acc += w_hh[j, k] * gh[j]
-                dh[k] = acc
+                    wjk = w_hh[j, k]
+                    for s in range(nb):
+                        dh[k, s] += wjk * gh[j, s]
     for c in range(h3):
         total = 0.0
         for j in range(n_rows):
@@ -310,7 +417,8 @@ def warm_up() -> None:
     index = np.zeros((4, 2), i64)
     ids = np.arange(4, dtype=i64)
     local = np.empty((4, 2), i64)
-    batch_rows(index, ids, np.full(1, -1, i64), np.empty(8, i64), local)
+    rows8 = np.zeros(8, i64)
+    batch_rows(index, ids, np.full(1, -1, i64), rows8, local)
     hidden, dense = 2, 2
     P = np.zeros((1, 3 * hidden), f32)
     weights = (
@@ -322,6 +430,8 @@ def warm_up() -> None:
         np.zeros((1, dense), f32),
         np.zeros(1, f32),
     )
+    project(np.ones((1, 3), f32), rows8, 1, np.ones((3 * hidden, 3), f32), P)
+    project_grad(P, np.ones((1, 3), f32), rows8, 1, np.empty((3 * hidden, 3), f32))
     forward(P, index, *weights, np.empty(4, f32))
     grads = (np.empty_like(P), *(np.empty_like(w) for w in weights))
     forward_backward(P, local, ids, np.zeros(4, f32), 1, *weights, *grads)
