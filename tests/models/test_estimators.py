@@ -14,7 +14,7 @@ from tirelake.models.synthetic import SyntheticLayout, synthetic_revolutions
 FAST = {
     "nn": {"max_epochs": 1500},
     "rf": {"n_estimators": 30},
-    "rnn": {"max_epochs": 40, "batch_size": 32, "patience": 10},
+    "rnn": {"max_epochs": 150, "batch_size": 32, "patience": 30},  # 40 epochs: a plateau on 4 of 6 seeds
     "gbm": {"max_iter": 100},
     "physics": {},
 }
