@@ -26,10 +26,23 @@ fraction of the validation target's variance (R² under 1 − fraction) is start
 initial weights at a third of the learning rate, at most ``plateau_retries`` times; ``restarts_`` says how
 often. A lower rate from the start escapes too, but costs every fit about 3x the epochs.
 
-Both keep the weights of the best validation epoch and use torch's fused optimizer kernels
-(``fused=True``: one call updates every weight; 5–9 % less time per epoch than the per-tensor
-loop). ``max_seconds`` caps training time (the benchmark uses it to run the paper configuration
-for a bounded time and extrapolates nothing).
+Both keep the weights of the best validation epoch. ``max_seconds`` caps training time (the
+benchmark uses it to run the paper configuration for a bounded time and extrapolates nothing).
+
+Two training engines. ``engine="torch"``: torch's GRU (or LSTM) and autograd, with torch's fused
+optimizer kernels (``fused=True``: one call updates every weight; 5–9 % less time per epoch than
+the per-tensor loop). ``engine="numba"`` (the default, GRU only): the same network, loss and
+optimizers (Adam with torch's defaults, plain SGD) on a flat numpy weight vector, with the
+forward pass and back-propagation through time in compiled kernels (``rnn_kernels``). It is
+faster for two reasons: consecutive sequences of a run share 9 of their 10 revolutions, so the
+fit deduplicates the revolutions and projects each distinct one through W_ih once per batch
+instead of once per (sequence, step); and one kernel call per batch replaces the hundreds of
+small autograd operations (≈ 4 ms of fixed cost per batch in torch). To make batches share
+revolutions an epoch shuffles chunks of ``CHUNK`` (16) consecutive samples rather than single
+samples. Weights start from torch's default distributions drawn from
+``np.random.default_rng(random_state)``; nothing process-wide is set (no global seed, no thread
+count), and the kernels release the GIL, so fits in a thread pool run in parallel and each gives
+what it gives alone. The weights are stored under torch's names either way.
 The fitted model stores numpy arrays only; the torch module is rebuilt on demand for prediction.
 """
 
@@ -170,16 +183,16 @@ class RecurrentRegressor(ForceEstimator):
         )
         if self.engine == "numba":
             # no thread setting here: it is process-wide, and fits may run in parallel threads
-            train: Any = _NumbaTraining(self, X, y, X_val, y_val)
+            one_fit: Any = _NumbaTraining(self, X, y, X_val, y_val)
             context: Any = contextlib.nullcontext()
         else:
-            train, context = (
+            one_fit, context = (
                 functools.partial(self._train, X, y, X_val, y_val),
                 torch_threads(self.num_threads),
             )
         with context:
             for attempt in range(int(self.plateau_retries) + 1):
-                best_val = train(learning_rate, seed)
+                best_val = one_fit(learning_rate, seed)
                 self.restarts_ = attempt
                 if plateau is None or best_val < plateau:
                     break
