@@ -48,7 +48,6 @@ The fitted model stores numpy arrays only; the torch module is rebuilt on demand
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import time
 from typing import Any, ClassVar
@@ -56,7 +55,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from tirelake.errors import BadInputError
-from tirelake.models.base import ForceEstimator, carve_validation, load_torch, torch_threads
+from tirelake.models.base import ForceEstimator, blas_threads, carve_validation, load_torch, torch_threads
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
@@ -77,7 +76,12 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 ENGINES = ("numba", "torch")
-CHUNK = 16  # consecutive samples kept together in a shuffled epoch (they share revolutions)
+# Consecutive samples kept together in a shuffled epoch. Chunks of 16 would let a batch of 128
+# share its revolutions' projections (8 × 25 distinct instead of 1280), but neighbouring samples
+# are near-copies, so such a batch holds ~8 independent operating points: measured on the demo's
+# 10-fold CV, Fy NRMS 4.9 / 6.6 / 8.6 % (min / mean / max) with chunks of 16 against
+# 2.4 / 2.75 / 3.2 % with single samples (torch's engine: 1.9 / 2.7 / 3.5 %). So: single samples.
+CHUNK = 1
 
 
 def _build(n_features: int, cell: str, hidden: int, dense: int) -> Any:
@@ -146,6 +150,12 @@ class RecurrentRegressor(ForceEstimator):
             raise BadInputError(f"unknown RNN preset {preset!r}: choose one of {', '.join(PRESETS)}")
         return cls(**{**PRESETS[preset], **overrides})
 
+    @property
+    def parallel_safe(self) -> bool:
+        # torch's training seeds torch's process-wide generator (fork_rng); the numba engine's
+        # fit draws from its own numpy generator and sets nothing process-wide
+        return self.engine != "torch"
+
     def _load_framework(self) -> None:
         if self.engine == "numba":
             from tirelake.models import rnn_kernels
@@ -182,9 +192,11 @@ class RecurrentRegressor(ForceEstimator):
             0 if self.random_state is None else int(self.random_state),
         )
         if self.engine == "numba":
-            # no thread setting here: it is process-wide, and fits may run in parallel threads
+            # The projections are small BLAS products: one thread each (two made them 50–100x
+            # slower on the shared machine). Inside a FitPool this changes nothing: the pool has
+            # set one thread for the whole process (base.threads_pinned).
             one_fit: Any = _NumbaTraining(self, X, y, X_val, y_val)
-            context: Any = contextlib.nullcontext()
+            context: Any = blas_threads(self.num_threads)
         else:
             one_fit, context = (
                 functools.partial(self._train, X, y, X_val, y_val),
@@ -368,7 +380,10 @@ class _NumbaTraining:
         return np.concatenate(parts)
 
     def _order(self, rng: np.random.Generator) -> np.ndarray:
+        """An epoch's order of samples: a plain shuffle (see ``CHUNK`` for why not chunks)."""
         n = self.index.shape[0]
+        if CHUNK <= 1:
+            return rng.permutation(n)
         chunks = rng.permutation(-(-n // CHUNK))
         order = (chunks[:, None] * CHUNK + np.arange(CHUNK)[None, :]).ravel()
         return np.ascontiguousarray(order[order < n])
@@ -376,7 +391,7 @@ class _NumbaTraining:
     def _validation_mse(self, w: list[np.ndarray]) -> float:
         from tirelake.models import rnn_kernels
 
-        rnn_kernels.project(self.U_val, self.all_val, self.U_val.shape[0], w[0], self.P_val)
+        np.matmul(self.U_val, w[0].T, out=self.P_val)
         rnn_kernels.forward(self.P_val, self.index_val, *_kernel_order(w), self.out_val)
         return float(np.mean((self.out_val - self.y_val) ** 2))
 
@@ -404,9 +419,10 @@ class _NumbaTraining:
             for lo in range(0, order.shape[0], bs):
                 ids = order[lo : lo + bs]
                 k = rnn_kernels.batch_rows(index, ids, self.mark, self.rows, self.local)
-                rnn_kernels.project(U, self.rows, k, w[0], self.P)
+                U_b = np.take(U, self.rows[:k], axis=0)  # the batch's distinct revolutions
+                np.matmul(U_b, w[0].T, out=self.P[:k])
                 rnn_kernels.forward_backward(self.P, self.local, ids, y, k, *kw, self.g_p, *kg)
-                rnn_kernels.project_grad(self.g_p, U, self.rows, k, g[0])
+                np.matmul(self.g_p[:k].T, U_b, out=g[0])
                 step += 1
                 if adam:
                     rnn_kernels.adam_step(flat, grad, m, v, learning_rate, 0.9, 0.999, 1e-8, step)
