@@ -14,7 +14,7 @@ from tirelake.models.synthetic import SyntheticLayout, synthetic_revolutions
 FAST = {
     "nn": {"max_epochs": 1500},
     "rf": {"n_estimators": 30},
-    "rnn": {"max_epochs": 40, "batch_size": 32, "patience": 10},
+    "rnn": {"max_epochs": 150, "batch_size": 32, "patience": 30},  # 40 epochs: a plateau on 4 of 6 seeds
     "gbm": {"max_iter": 100},
     "physics": {},
 }
@@ -295,7 +295,7 @@ import sys, numpy as np
 from tirelake.models.rnn import RecurrentRegressor
 assert "torch._dynamo" not in sys.modules
 X = np.random.default_rng(0).random((40, 10, 6), dtype=np.float32)
-est = RecurrentRegressor(max_epochs=1).fit(X, X[:, -1, 0])
+est = RecurrentRegressor(max_epochs=1, engine="torch").fit(X, X[:, -1, 0])
 assert "torch._dynamo" in sys.modules
 print(est.setup_seconds_, est.fit_seconds_)
 """
