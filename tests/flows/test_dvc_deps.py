@@ -99,8 +99,8 @@ def _command_entry(sub_command: str) -> set[str]:
 def _stages() -> list[tuple[str, str, list[str]]]:
     document = yaml.safe_load((ROOT / "dvc.yaml").read_text())
     out = []
-    for name, stage in document["stages"].items():
-        stage = stage.get("do", stage)  # a foreach stage's template
+    for name, entry in document["stages"].items():
+        stage = entry.get("do", entry)  # a foreach stage's template
         sub_command = stage["cmd"].split()[1]
         deps = [d for d in stage.get("deps", []) if isinstance(d, str)]
         out.append((name, sub_command, deps))
