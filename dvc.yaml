@@ -135,10 +135,13 @@ stages:
 
   calibration-effect:
     # the fast methods on corrected and on uncorrected windows (the sensor's self-calibration)
-    cmd: tirelake calibration-effect --lake data/lake --out reports/calibration_effect.json
+    cmd: >-
+      tirelake calibration-effect --lake data/lake --out reports/calibration_effect.json
+      --models data/models
     deps:
       - data/lake/revolutions
       - data/lake/sensor_calibration
+      - data/models  # the corrected side as the train stages measured it: not fitted twice
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
       - src/tirelake/config.py

@@ -135,9 +135,13 @@ def ensure_experiment(campaign: str, root: Path | None = None) -> str:
 
     client = MlflowClient()
     name = experiment_name(campaign)
+    key = (str(client.tracking_uri), name)
+    if key in _ENSURED:  # a stage trains several (force, method): describe the experiment once
+        return _ENSURED[key]
     found = client.get_experiment_by_name(name)
     if found is not None:
         describe_experiment(client, found.experiment_id)
+        _ENSURED[key] = found.experiment_id
         return found.experiment_id
     location = None
     if not is_tracking_server(client.tracking_uri):  # a server keeps artifacts where it is told to
@@ -155,7 +159,11 @@ def ensure_experiment(campaign: str, root: Path | None = None) -> str:
             raise
         experiment_id = found.experiment_id
     describe_experiment(client, experiment_id)
+    _ENSURED[key] = experiment_id
     return experiment_id
+
+
+_ENSURED: dict[tuple[str, str], str] = {}  # (tracking URI, experiment name) -> id, this process
 
 
 def git_commit(root: Path | None = None) -> str:

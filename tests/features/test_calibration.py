@@ -220,3 +220,35 @@ def test_the_correction_is_what_lets_a_model_hold_on_a_day_it_never_saw(campaign
     assert row["corrected"]["lodo"] < 0.5 * row["uncorrected"]["lodo"]  # measured 3.4 % vs 21.3 %
     assert row["corrected"]["lodo"] < 2.0 * row["corrected"]["paper"]
     assert document["installations"] == 4 and "| Fy | physics |" in markdown(document)
+
+
+def test_the_corrected_side_is_read_from_the_training_stage_only_when_it_is_the_same_experiment(
+    campaign, tmp_path
+) -> None:
+    """calibration-effect takes the train stage's corrected numbers instead of fitting them twice,
+    but only from a training on the same revolutions, seed and parameters."""
+    import json
+
+    from tirelake.config import load_params
+    from tirelake.flows.training import revolutions_for, train_force_method
+    from tirelake.report.calibration_effect import measure, trained_corrected
+
+    root, _ = campaign
+    lake = as_lake(root / "lake")
+    revolutions, _, data_hash = revolutions_for(lake, None, 71)
+    params = load_params()
+    train = params["train"]
+    models = tmp_path / "models"
+    train_force_method(lake, "Fy", "physics", track=False, out_root=models, params=params)
+    known = trained_corrected(models, revolutions, data_hash, train, ("physics",), ("Fy",))
+    refit = measure(revolutions, _calibrations(root), train, methods=("physics",), forces=("Fy",))
+    reused = measure(revolutions, _calibrations(root), train, ("physics",), ("Fy",), corrected=known)
+    assert set(known) == {("Fy", "physics")}
+    assert reused["rows"] == refit["rows"]  # the same experiment: the same numbers, fitted once
+    assert trained_corrected(models, revolutions, "another-hash", train, ("physics",), ("Fy",)) == {}
+    reseeded = {**train, "random_state": 1}
+    assert trained_corrected(models, revolutions, data_hash, reseeded, ("physics",), ("Fy",)) == {}
+    other = {**train, "physics": {"alphas": [0.5, 5.0]}}
+    path = models / "Fy-physics" / "metrics.json"
+    assert json.loads(path.read_text())["random_state"] == train.get("random_state", 0)
+    assert trained_corrected(models, revolutions, data_hash, other, ("physics",), ("Fy",)) == {}

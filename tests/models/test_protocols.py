@@ -8,6 +8,7 @@ import pytest
 from tirelake.errors import BadInputError
 from tirelake.models import (
     build_dataset,
+    dataset_for,
     evaluate,
     grouped_kfold,
     kfold,
@@ -131,3 +132,46 @@ def test_evaluate_runs_all_protocols_side_by_side(fz):
     assert "grouped/nrms_mean" in metrics and "lodo/nrms_max" in metrics
     with pytest.raises(BadInputError, match="unknown protocol"):
         evaluate(fz, _Mean(), protocols=["holdout"])
+
+
+def test_validation_runs_are_drawn_from_every_maneuver(tiny_table):
+    """Every labelled revolution (the registered role): early stopping must see every maneuver.
+
+    Drawn from all runs at once, a validation set could be free rolling only, where Fy and Fx
+    are ≈ 0: no signal to stop on."""
+    from tirelake.models.protocols import plan_grouped, plan_lodo
+
+    ds = dataset_for(tiny_table, "Fy", "nn", maneuvers=None)
+    maneuver = ds.keys["maneuver"].to_numpy()
+    for plan in (plan_grouped(ds, n_splits=5), plan_lodo(ds)):
+        for fold in plan.folds:
+            trained = set(maneuver[fold.train])
+            for kind in trained:
+                runs = np.unique(
+                    ds.groups[np.union1d(fold.train, fold.val)][
+                        maneuver[np.union1d(fold.train, fold.val)] == kind
+                    ]
+                )
+                if runs.size >= 2:
+                    assert kind in set(maneuver[fold.val]), (plan.protocol, fold.fold, kind)
+            assert not set(ds.groups[fold.train]) & set(ds.groups[fold.val])
+
+
+def test_one_maneuver_draws_the_validation_runs_as_before(fz):
+    """The paper's Fy (cornering) and Fx (driving) sets: one stratum, the same draw as always."""
+    import dataclasses
+
+    import polars as pl
+
+    from tirelake.models.protocols import _carve_runs
+
+    single = dataclasses.replace(fz, keys=fz.keys.with_columns(pl.lit("cornering").alias("maneuver")))
+    train = np.arange(len(single))
+    fit, val, _ = _carve_runs(single, train, 0.15, np.random.default_rng(7))
+    rng, chosen, count = np.random.default_rng(7), [], 0
+    for name in rng.permutation(np.unique(single.groups))[:-1]:  # the draw before maneuvers counted
+        if count >= 0.15 * train.size:
+            break
+        chosen.append(name)
+        count += int(np.sum(single.groups == name))
+    assert set(single.groups[val]) == set(chosen) and fit.size + val.size == train.size

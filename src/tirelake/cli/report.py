@@ -63,10 +63,15 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             Path | None, typer.Option(help="JSON to write (default: <report.out>/calibration_effect.json)")
         ] = None,
+        models: Annotated[
+            Path | None,
+            typer.Option(help="Trained models whose corrected numbers to reuse (default: train.out)"),
+        ] = None,
     ) -> None:
         """Train the fast methods of train.methods (all but the RNN) on corrected and on uncorrected
         windows (the paper's split and the day held out) and write what the sensor's
-        self-calibration changes; print it as a table."""
+        self-calibration changes; print it as a table. The corrected side is read from the
+        training stage's metrics where they come from the same revolutions, seed and parameters."""
         from tirelake.cli import fail
         from tirelake.cli.progress import ProgressLine
         from tirelake.errors import TirelakeError
@@ -85,10 +90,12 @@ def register(app: typer.Typer) -> None:
         )
         try:
             where = resolve_lake(lake or train.get("lake", "data/lake"))
-            revolutions, name, _ = revolutions_for(where, campaign, n_points)
+            revolutions, name, data_hash = revolutions_for(where, campaign, n_points)
             installation.register()
             calibration = scan_table(where, installation.TABLE, campaign=name).collect()
             methods = [m for m in train.get("methods") or () if m in calibration_effect.METHODS]
+            trained = resolve(models or train.get("out", "data/models"))
+            known = calibration_effect.trained_corrected(trained, revolutions, data_hash, train, methods)
             progress = ProgressLine("calibration-effect")
             try:
                 document = calibration_effect.measure(
@@ -98,6 +105,7 @@ def register(app: typer.Typer) -> None:
                     methods=methods,
                     workers=default_workers(train.get("workers", 0)),
                     on_progress=progress,
+                    corrected=known,
                 )
             finally:
                 progress.close()

@@ -257,6 +257,7 @@ def finish_force_method(
     summary = _summary(
         force, method, pending.campaign, pending.data_hash, dataset, pending.estimator, results
     )
+    summary["random_state"] = int(train.get("random_state", 0))  # the folds' seed (calibration-effect)
     summary["registered"] = _plain(role.summary(whole, pending.options["maneuvers"]))
     _write_outputs(out_dir, summary, results, dataset, model, role)
     result = TrainResult(

@@ -230,13 +230,42 @@ def _carve_rows(
 def _carve_runs(
     dataset: ForceDataset, train: np.ndarray, fraction: float, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, str]:
-    """Validation = whole runs of the training part, about ``fraction`` of its revolutions."""
+    """Validation = whole runs of the training part, about ``fraction`` of its revolutions.
+
+    With several maneuvers (the registered role's every labelled revolution, the paper's Fz), the
+    runs are drawn maneuver by maneuver, about ``fraction`` of each: drawn from all runs at once,
+    the validation of Fy on the demo campaign was free-rolling runs only (Fy ≈ 0, no variance),
+    and early stopping on it ended the RNN's fits after 5–11 epochs, untrained.
+    """
     groups = dataset.groups[train]
     names = np.unique(groups)
     if names.size < MIN_RUNS_FOR_RUN_VALIDATION:
         fit, val = _carve_rows(train, fraction, rng)
         return fit, val, f"validation from random revolutions: only {names.size} runs in the training part"
-    target = fraction * train.size
+    chosen: list[str] = []
+    for stratum in _maneuver_strata(dataset, train, groups, names):
+        chosen += _draw_runs(groups, stratum, fraction, rng)
+    is_val = np.isin(groups, chosen)
+    return train[~is_val], train[is_val], ""
+
+
+def _maneuver_strata(
+    dataset: ForceDataset, train: np.ndarray, groups: np.ndarray, names: np.ndarray
+) -> list[np.ndarray]:
+    """The training part's runs by maneuver (one stratum when there is one maneuver, or none known)."""
+    if "maneuver" not in dataset.keys.columns:
+        return [names]
+    maneuvers = dataset.keys["maneuver"].to_numpy()[train]
+    by_run = dict(zip(groups.tolist(), maneuvers.tolist(), strict=True))  # a run is one maneuver
+    kinds = sorted({str(by_run[n]) for n in names})
+    if len(kinds) < 2:
+        return [names]
+    return [np.array([n for n in names if str(by_run[n]) == kind]) for kind in kinds]
+
+
+def _draw_runs(groups: np.ndarray, names: np.ndarray, fraction: float, rng: np.random.Generator) -> list[str]:
+    """Random runs of ``names`` until about ``fraction`` of their revolutions; one always stays."""
+    target = fraction * int(np.isin(groups, names).sum())
     chosen: list[str] = []
     count = 0
     for name in rng.permutation(names)[:-1]:  # always leave at least one run to train on
@@ -244,8 +273,7 @@ def _carve_runs(
             break
         chosen.append(str(name))
         count += int(np.sum(groups == name))
-    is_val = np.isin(groups, chosen)
-    return train[~is_val], train[is_val], ""
+    return chosen
 
 
 def plan_paper(

@@ -80,10 +80,14 @@ def measure(
     forces: Sequence[str] = FORCES,
     workers: int = 1,
     on_progress: Callable[[FitProgress], None] | None = None,
+    corrected: dict[tuple[str, str], dict[str, float]] | None = None,
 ) -> dict[str, Any]:
     """NRMS (%) per force, method, protocol, on corrected and on uncorrected windows.
 
     Every fit is queued at once in one ``FitPool`` of ``workers`` threads (same numbers for any).
+    ``corrected``: the corrected side already measured, per (force, method) — the training
+    stage's paper split and day held out on the same revolutions with the same seeds and
+    parameters (``trained_corrected``): not fitted twice.
     """
     if calibration.height == 0 or not calibration["corrected"].any():
         raise BadInputError("no run of the campaign was self-calibrated: nothing to compare")
@@ -93,15 +97,20 @@ def measure(
     rows = []
     with FitPool(workers, on_progress) as pool:
         pairs = [(force, method) for force in forces for method in methods]
+        known = corrected or {}
         pending = [
-            (_submit(revolutions, f, m, train, pool), _submit(raw, f, m, train, pool)) for f, m in pairs
+            (
+                None if (f, m) in known else _submit(revolutions, f, m, train, pool),
+                _submit(raw, f, m, train, pool),
+            )
+            for f, m in pairs
         ]
-        for (force, method), (corrected, as_read) in zip(pairs, pending, strict=True):
+        for (force, method), (fitted, as_read) in zip(pairs, pending, strict=True):
             rows.append(
                 {
                     "force": force,
                     "method": method,
-                    "corrected": _nrms(corrected),
+                    "corrected": known[(force, method)] if fitted is None else _nrms(fitted),
                     "uncorrected": _nrms(as_read),
                 }
             )
@@ -112,6 +121,42 @@ def measure(
         "protocols": list(PROTOCOLS),
         "rows": rows,
     }
+
+
+def trained_corrected(
+    models: Path,
+    revolutions: pl.DataFrame,
+    data_hash: str,
+    train: dict[str, Any],
+    methods: Sequence[str] = METHODS,
+    forces: Sequence[str] = FORCES,
+) -> dict[tuple[str, str], dict[str, float]]:
+    """The corrected side as the training stage measured it, where it is the same experiment.
+
+    Taken from ``<models>/<force>-<method>/metrics.json`` only when that training saw the same
+    revolutions (``data_hash``), the same seed and the same estimator parameters; anything else
+    (no file, another campaign, a stale model) is fitted again by ``measure``.
+    """
+    out: dict[tuple[str, str], dict[str, float]] = {}
+    seed = int(train.get("random_state", 0))
+    for force in forces:
+        for method in methods:
+            path = models / f"{force}-{method}" / "metrics.json"
+            try:
+                metrics = json.loads(path.read_text())
+                lodo = float(metrics["protocols"]["lodo"]["nrms_mean"])
+                paper = float(metrics["test_nrms"])
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+            if metrics.get("data_hash") != data_hash or metrics.get("random_state") != seed:
+                continue
+            axes = (train.get("axes") or {}).get(force)
+            dataset = dataset_for(revolutions, force, method, **({"axes": axes} if axes else {}))
+            estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
+            if json.loads(json.dumps(estimator.get_params(), default=str)) != metrics.get("params"):
+                continue
+            out[(force, method)] = {"paper": paper, "lodo": lodo}
+    return out
 
 
 def write(document: dict[str, Any], path: Path) -> Path:
