@@ -225,6 +225,10 @@ def test_the_served_pipeline_from_prefect_deployment_run(served: services.Settin
     )
     assert code == 0, output[-4000:]
     assert "Flow run finished successfully in 'Completed'" in output
+    # --watch shows the training's progress (logged to the run it watches, not only to subflows):
+    # at least each pair's last line, every pair
+    done = set(re.findall(r"train (F[xyz]-\w+): fits (\d+) of \2, \d+:\d\d elapsed", output))
+    assert {pair for pair, _ in done} == {f"{f}-{m}" for f in FORCES for m in METHODS}, output[-4000:]
     flow_run_id = re.search(r"UUID: ([0-9a-f-]{36})", output).group(1)
 
     # The lake: runs and revolutions of the campaign, in the project's default lake.

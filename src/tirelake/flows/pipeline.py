@@ -384,7 +384,7 @@ def train_stage(
             for force, method in pairs:
                 futures.append(
                     train_task.with_options(task_run_name=f"train-{force}-{method}").submit(
-                        str(lake_dir), force, method, campaign, parent, workers=1
+                        str(lake_dir), force, method, campaign, parent, workers=1, watched_run=pipeline_run
                     )
                 )
             pair_of = {future.task_run_id: pair for future, pair in zip(futures, pairs, strict=True)}
@@ -401,7 +401,7 @@ def train_stage(
         else:
             for force, method in pairs:
                 done[(force, method)] = train_task.with_options(task_run_name=f"train-{force}-{method}")(
-                    str(lake_dir), force, method, campaign, parent
+                    str(lake_dir), force, method, campaign, parent, watched_run=pipeline_run
                 )
                 progress.at(len(done) / len(pairs))
     except BaseException:

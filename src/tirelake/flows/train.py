@@ -22,19 +22,38 @@ from tirelake.flows.training import _train_params, _window_points, revolutions_f
 from tirelake.lake.location import as_lake, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
-from tirelake.models.fitting import FitPool, default_workers, every
+from tirelake.models.fitting import FitPool, FitProgress, default_workers, every
 
 
 @task(name="train-force-method", cache_policy=NO_CACHE)
 def train_task(
-    lake: str, force: str, method: str, campaign: str, parent_run_id: str, workers: int | None = None
+    lake: str,
+    force: str,
+    method: str,
+    campaign: str,
+    parent_run_id: str,
+    workers: int | None = None,
+    watched_run: str = "",
 ) -> dict[str, Any]:
-    from prefect import get_run_logger
+    """One (force, method); its progress logged every 10 s to this task's run and, given
+    ``watched_run`` (a flow run id), to that run too: ``prefect deployment run … --watch`` shows
+    the logs of the run it started only, not of its subflows (Prefect's FlowRunSubscriber)."""
+    from uuid import UUID
 
-    logger = get_run_logger()
+    from prefect import get_run_logger
+    from prefect.logging.loggers import flow_run_logger
+
+    loggers = [get_run_logger()]
+    if watched_run:
+        loggers.append(flow_run_logger(flow_run_id=UUID(watched_run)))
     train = _train_params(load_params())
     count = default_workers(train.get("workers", 0) if workers is None else workers)
-    report = every(10.0, lambda p: logger.info("train %s-%s: %s", force, method, p.line()))
+
+    def log(progress: FitProgress) -> None:
+        for logger in loggers:
+            logger.info("train %s-%s: %s", force, method, progress.line())
+
+    report = every(10.0, log)
     with FitPool(count, report) as pool:
         result = train_force_method(
             as_lake(lake), force, method, campaign=campaign, parent_run_id=parent_run_id, pool=pool
