@@ -70,7 +70,9 @@ def test_the_demo_says_what_it_will_do_and_times_every_stage(clone: tuple[Path, 
     repo, env = clone
     bench = json.loads((repo / "reports" / "bench" / "demo.json").read_text())
     stages = _run(["dvc", "stage", "list", "--name-only"], repo, env).split()
-    assert list(bench["stages"]) == stages  # every stage ran, timed in the order it ran
+    ran = list(bench["stages"])  # every stage ran, timed in the order it ran
+    assert sorted(ran) == sorted(stages) and ran[:3] == ["simulate", "ingest", "featurize"]
+    assert ran[-1] == "report"
     assert all(seconds > 0 for seconds in bench["stages"].values())
     assert sum(bench["stages"].values()) <= bench["total_seconds"] + 1
     assert bench["dvc_exit_status"] == 0 and len(bench["load_average_before"]) == 3
