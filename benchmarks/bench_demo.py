@@ -169,9 +169,13 @@ def main() -> int:
     for name, seconds in times.items():
         print(f"  {name:<22} {clock(seconds)}")
     print(f"  {'total':<22} {clock(total)}  (dvc repro, from its start; exit status {status})")
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
+    ).stdout.strip()
     document = {
         "what": "make demo: dvc repro of the whole pipeline, each stage's wall time",
         "started_at": started_at,
+        "git_commit": commit,
         "machine": {
             "cores": os.cpu_count(),
             "python": platform.python_version(),
