@@ -152,8 +152,10 @@ def test_validation_runs_are_drawn_from_every_maneuver(tiny_table):
                         maneuver[np.union1d(fold.train, fold.val)] == kind
                     ]
                 )
-                if runs.size >= 2:
+                if runs.size >= 3:
                     assert kind in set(maneuver[fold.val]), (plan.protocol, fold.fold, kind)
+                else:  # a scarce maneuver's runs all stay to train on
+                    assert kind not in set(maneuver[fold.val]), (plan.protocol, fold.fold, kind)
             assert not set(ds.groups[fold.train]) & set(ds.groups[fold.val])
 
 

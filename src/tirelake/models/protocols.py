@@ -235,7 +235,8 @@ def _carve_runs(
     With several maneuvers (the registered role's every labelled revolution, the paper's Fz), the
     runs are drawn maneuver by maneuver, about ``fraction`` of each: drawn from all runs at once,
     the validation of Fy on the demo campaign was free-rolling runs only (Fy ≈ 0, no variance),
-    and early stopping on it ended the RNN's fits after 5–11 epochs, untrained.
+    and early stopping on it ended the RNN's fits after 5–11 epochs, untrained. A maneuver with
+    fewer than three runs in the training part gives none: its runs are scarce training data.
     """
     groups = dataset.groups[train]
     names = np.unique(groups)
@@ -243,8 +244,11 @@ def _carve_runs(
         fit, val = _carve_rows(train, fraction, rng)
         return fit, val, f"validation from random revolutions: only {names.size} runs in the training part"
     chosen: list[str] = []
-    for stratum in _maneuver_strata(dataset, train, groups, names):
-        chosen += _draw_runs(groups, stratum, fraction, rng)
+    strata = _maneuver_strata(dataset, train, groups, names)
+    for stratum in strata:
+        # one maneuver: as always, one run stays; several: a maneuver keeps two runs to train on
+        # (a day held out leaves the demo's Fx two driving runs: one for validation halved them)
+        chosen += _draw_runs(groups, stratum, fraction, rng, keep=1 if len(strata) == 1 else 2)
     is_val = np.isin(groups, chosen)
     return train[~is_val], train[is_val], ""
 
@@ -263,12 +267,14 @@ def _maneuver_strata(
     return [np.array([n for n in names if str(by_run[n]) == kind]) for kind in kinds]
 
 
-def _draw_runs(groups: np.ndarray, names: np.ndarray, fraction: float, rng: np.random.Generator) -> list[str]:
-    """Random runs of ``names`` until about ``fraction`` of their revolutions; one always stays."""
+def _draw_runs(
+    groups: np.ndarray, names: np.ndarray, fraction: float, rng: np.random.Generator, keep: int = 1
+) -> list[str]:
+    """Random runs of ``names`` until about ``fraction`` of their revolutions; ``keep`` always stay."""
     target = fraction * int(np.isin(groups, names).sum())
     chosen: list[str] = []
     count = 0
-    for name in rng.permutation(names)[:-1]:  # always leave at least one run to train on
+    for name in rng.permutation(names)[: max(0, names.size - keep)]:  # leave runs to train on
         if count >= target:
             break
         chosen.append(str(name))
