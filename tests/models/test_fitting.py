@@ -118,3 +118,30 @@ def test_every_throttles_but_always_reports_the_last():
 def test_clock_and_default_workers():
     assert clock(5) == "0:05" and clock(125.4) == "2:05" and clock(3725) == "1:02:05"
     assert default_workers(3) == 3 and default_workers(0) >= 1 and default_workers(None) >= 1
+
+
+class _ProcessRecorder(_Recorder):
+    """Fitted in a pool's worker processes: records the process it was fitted in."""
+
+    parallel_processes = True
+
+    def _fit_scaled(self, X, y, X_val, y_val):
+        import os
+
+        self.pid_ = os.getpid()
+        self.pinned_ = threads_pinned()
+        self.mean_ = float(np.mean(y))
+
+
+def test_estimators_that_hold_the_gil_are_fitted_in_worker_processes(fz):
+    import os
+
+    seen: list[FitProgress] = []
+    with FitPool(2, seen.append) as pool:
+        results = evaluate(fz, _ProcessRecorder(), ("paper", "kfold"), {"kfold": {"n_splits": 4}}, pool=pool)
+    model = results["paper"].model
+    assert model.pid_ != os.getpid() and model.pinned_  # one thread per fit there too
+    assert max(p.done for p in seen) == 5 and len(results["kfold"].folds) == 4
+    alone = evaluate(fz, _ProcessRecorder(), ("paper", "kfold"), {"kfold": {"n_splits": 4}})
+    assert alone["paper"].model.pid_ == os.getpid()
+    assert _fold_values(alone) == _fold_values(results)

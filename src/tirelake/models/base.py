@@ -152,6 +152,9 @@ class ForceEstimator(RegressorMixin, BaseEstimator):
     needs_sequences: ClassVar[bool] = False  # True: X is (n, history, features)
     uses_validation: ClassVar[bool] = False  # True: early-stopped on the validation split
 
+    # True: a FitPool fits it in worker processes, not threads (its fit holds the GIL: see fitting)
+    parallel_processes: ClassVar[bool] = False
+
     @property
     def parallel_safe(self) -> bool:
         """True when two fits may run at once in two threads and each give what it gives alone."""

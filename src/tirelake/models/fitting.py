@@ -17,7 +17,10 @@ Same outputs whatever the number of workers or the order fits finish in:
   the process (``base.threads_pinned``), as the estimators' own one-thread defaults do when fits
   run one at a time;
 * an estimator that is not safe to run beside another (``parallel_safe`` False: the RNN's torch
-  engine seeds torch's process-wide generator) is fitted in the calling thread, one at a time.
+  engine seeds torch's process-wide generator) is fitted in the calling thread, one at a time;
+* an estimator whose fit holds the GIL much of the time (``parallel_processes``: scikit-learn's
+  histogram boosting grows its trees node by node in Python, 1.2x on two threads) is fitted in
+  ``workers`` worker processes instead (forkserver, one thread each), its dataset pickled to them.
 
 Jobs start in the order submitted (submit the costliest first), results come back as futures.
 ``FitProgress`` says how many fits of how many are done, with elapsed and remaining time
@@ -31,7 +34,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -105,6 +108,7 @@ class FitPool:
         self._cost_done = self._cost_total = 0.0
         self._started = time.perf_counter()
         self._executor: ThreadPoolExecutor | None = None
+        self._processes: ProcessPoolExecutor | None = None
         if self.workers > 1:
             from threadpoolctl import threadpool_limits
 
@@ -113,9 +117,16 @@ class FitPool:
             self._executor = ThreadPoolExecutor(self.workers, thread_name_prefix="fit")
 
     def submit(
-        self, fn: Callable[..., T], *args: Any, cost: float = 1.0, label: str = "", safe: bool = True
+        self,
+        fn: Callable[..., T],
+        *args: Any,
+        cost: float = 1.0,
+        label: str = "",
+        safe: bool = True,
+        process: bool = False,
     ) -> Future[T]:
-        """Queue ``fn(*args)``; ``safe=False`` runs it now, in this thread (see the module doc)."""
+        """Queue ``fn(*args)``; ``safe=False`` runs it now, in this thread (see the module doc);
+        ``process=True`` runs it in a worker process (``fn`` and its arguments must pickle)."""
         with self._lock:
             self._total += 1
             self._cost_total += cost
@@ -126,7 +137,21 @@ class FitPool:
             except BaseException as exc:  # delivered by future.result(), as from a thread
                 future.set_exception(exc)
             return future
+        if process:
+            done = self._process_pool().submit(fn, *args)
+            done.add_done_callback(lambda _: self._finished(cost, label))
+            return done
         return self._executor.submit(self._run, fn, args, cost, label)
+
+    def _process_pool(self) -> ProcessPoolExecutor:
+        """Worker processes, started on first use (forkserver: not a fork of this threaded process)."""
+        if self._processes is None:
+            import multiprocessing
+
+            self._processes = ProcessPoolExecutor(
+                self.workers, mp_context=multiprocessing.get_context("forkserver"), initializer=_one_thread
+            )
+        return self._processes
 
     def _run(self, fn: Callable[..., T], args: tuple[Any, ...], cost: float, label: str) -> T:
         try:
@@ -147,6 +172,9 @@ class FitPool:
                 self.on_progress(progress)
 
     def close(self) -> None:
+        if self._processes is not None:
+            self._processes.shutdown(wait=True)
+            self._processes = None
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
@@ -157,9 +185,22 @@ class FitPool:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if exc[0] is not None and self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
+        if exc[0] is not None:
+            for executor in (self._processes, self._executor):
+                if executor is not None:
+                    executor.shutdown(wait=True, cancel_futures=True)
         self.close()
+
+
+_WORKER_LIMITS: list[Any] = []  # a worker process's thread limits, kept for its lifetime
+
+
+def _one_thread() -> None:
+    """A worker process's start: one BLAS / OpenMP / torch thread per fit, as in the pool's threads."""
+    from threadpoolctl import threadpool_limits
+
+    _WORKER_LIMITS.append(threadpool_limits(limits=1))
+    pin_threads(+1)
 
 
 def pool_or_inline(pool: FitPool | None) -> FitPool:

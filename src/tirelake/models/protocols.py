@@ -416,6 +416,7 @@ def submit(
             cost=fit_cost(dataset, fold.train.size),
             label=f"{label or dataset.force + '-' + estimator.method} {plan.protocol} fold {fold.fold}",
             safe=estimator.parallel_safe,
+            process=estimator.parallel_processes,
         )
         for fold in plan.folds
     ]
@@ -514,6 +515,7 @@ def submit_fit_on_all(
         cost=fit_cost(dataset, train.size),
         label=f"{dataset.force}-{estimator.method} registered fit on all",
         safe=estimator.parallel_safe,
+        process=estimator.parallel_processes,
     )
 
 

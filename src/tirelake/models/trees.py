@@ -103,6 +103,7 @@ class GradientBoostingForce(ForceEstimator):
 
     method = "gbm"
     uses_validation = True
+    parallel_processes = True  # its tree grower is partly Python: threads gave 1.2x on two cores
 
     def __init__(
         self,
