@@ -55,12 +55,12 @@ def test_kernel_gradients_equal_autograd(shared):
 
     ids = rng.permutation(n)[:20]  # a batch in any order, not all samples
     k = kernels.batch_rows(train.index, ids, train.mark, train.rows, train.local)
-    kernels.project(train.U, train.rows, k, w[0], train.P)
+    np.matmul(train.U[train.rows[:k]], w[0].T, out=train.P[:k])  # the engine's projection
     np.testing.assert_allclose(train.P[:k], train.U[train.rows[:k]] @ w[0].T, rtol=1e-5, atol=1e-6)
     loss = kernels.forward_backward(
         train.P, train.local, ids, train.y, k, *_kernel_order(w), train.g_p, *_kernel_order(g)
     )
-    kernels.project_grad(train.g_p, train.U, train.rows, k, g[0])
+    np.matmul(train.g_p[:k].T, train.U[train.rows[:k]], out=g[0])
     assert (train.mark == -1).all()
 
     torch.manual_seed(0)

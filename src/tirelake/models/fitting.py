@@ -6,8 +6,8 @@ runs them in ``workers`` threads. Threads, not processes: the heavy part of ever
 outside the GIL (the NN's and RNN's numba kernels are ``nogil``, BLAS, scikit-learn's tree
 builders, OpenMP), a thread starts in microseconds where a process would import scikit-learn
 and torch again (2–3 s each), and the datasets are shared, not copied. Measured on two cores,
-two threads against one (benchmarks/bench_train.py ``--pool``): NN 1.8×, RF 1.9×, GBM 1.2×
-(its tree grower is partly Python).
+four fits of the demo's Fz paper-split size in two threads against one after the other: NN 1.8×,
+RF 1.9×, GBM 1.2× (its tree grower is partly Python: it gets processes, below).
 
 Same outputs whatever the number of workers or the order fits finish in:
 

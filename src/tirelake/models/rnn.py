@@ -34,12 +34,13 @@ optimizer kernels (``fused=True``: one call updates every weight; 5–9 % less t
 the per-tensor loop). ``engine="numba"`` (the default, GRU only): the same network, loss and
 optimizers (Adam with torch's defaults, plain SGD) on a flat numpy weight vector, with the
 forward pass and back-propagation through time in compiled kernels (``rnn_kernels``). It is
-faster for two reasons: consecutive sequences of a run share 9 of their 10 revolutions, so the
-fit deduplicates the revolutions and projects each distinct one through W_ih once per batch
-instead of once per (sequence, step); and one kernel call per batch replaces the hundreds of
-small autograd operations (≈ 4 ms of fixed cost per batch in torch). To make batches share
-revolutions an epoch shuffles chunks of ``CHUNK`` (16) consecutive samples rather than single
-samples. Weights start from torch's default distributions drawn from
+faster because one kernel call per batch replaces the hundreds of small autograd operations
+(≈ 4 ms of fixed cost per batch in torch), and the input projections W_ih·x are two one-thread
+BLAS products per batch over the batch's distinct revolutions (the fit deduplicates them once:
+consecutive sequences of a run share 9 of their 10), and once per epoch over the validation
+set's. Batches are single shuffled samples, as torch's: batches of chunks of consecutive samples
+would share more projections, but neighbouring samples are near-copies and such batches cost
+accuracy (docs/models.md, "Two engines"). Weights start from torch's default distributions drawn from
 ``np.random.default_rng(random_state)``; nothing process-wide is set (no global seed, no thread
 count), and the kernels release the GIL, so fits in a thread pool run in parallel and each gives
 what it gives alone. The weights are stored under torch's names either way.
@@ -76,12 +77,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 ENGINES = ("numba", "torch")
-# Consecutive samples kept together in a shuffled epoch. Chunks of 16 would let a batch of 128
-# share its revolutions' projections (8 × 25 distinct instead of 1280), but neighbouring samples
-# are near-copies, so such a batch holds ~8 independent operating points: measured on the demo's
-# 10-fold CV, Fy NRMS 4.9 / 6.6 / 8.6 % (min / mean / max) with chunks of 16 against
-# 2.4 / 2.75 / 3.2 % with single samples (torch's engine: 1.9 / 2.7 / 3.5 %). So: single samples.
-CHUNK = 1
 
 
 def _build(n_features: int, cell: str, hidden: int, dense: int) -> Any:
@@ -325,9 +320,7 @@ class _NumbaTraining:
     Per batch: the batch's distinct revolutions (``batch_rows``), their projections
     P = U_b·W_ihᵀ in numpy's BLAS, one kernel call for the recurrence, the loss and every gradient
     but W_ih's (``forward_backward``), W_ih's as dPᵀ·U_b in BLAS, and the optimizer's step on the
-    flat weight vector. Batches are cut from an order that shuffles chunks of ``CHUNK``
-    consecutive samples (not single samples), so a batch of 128 reads about 8 × (16 + 9)
-    distinct revolutions instead of 1280.
+    flat weight vector. Batches are cut from a shuffle of single samples (``_order``).
     """
 
     def __init__(
@@ -360,7 +353,6 @@ class _NumbaTraining:
         self.P = np.empty((bs * steps, h3), dtype=np.float32)
         self.g_p = np.empty_like(self.P)
         self.P_val = np.empty((self.U_val.shape[0], h3), dtype=np.float32)
-        self.all_val = np.arange(self.U_val.shape[0], dtype=np.int64)
         self.out_val = np.empty(self.index_val.shape[0], dtype=np.float32)
 
     def _views(self, flat: np.ndarray) -> list[np.ndarray]:
@@ -380,13 +372,15 @@ class _NumbaTraining:
         return np.concatenate(parts)
 
     def _order(self, rng: np.random.Generator) -> np.ndarray:
-        """An epoch's order of samples: a plain shuffle (see ``CHUNK`` for why not chunks)."""
-        n = self.index.shape[0]
-        if CHUNK <= 1:
-            return rng.permutation(n)
-        chunks = rng.permutation(-(-n // CHUNK))
-        order = (chunks[:, None] * CHUNK + np.arange(CHUNK)[None, :]).ravel()
-        return np.ascontiguousarray(order[order < n])
+        """An epoch's order of samples: a plain shuffle.
+
+        Not chunks of consecutive samples, although a batch of 8 chunks of 16 would share its
+        projections (8 × 25 distinct revolutions instead of 1280): neighbouring samples are
+        near-copies, so such a batch holds about 8 operating points. Measured on the demo's
+        10-fold CV: Fy NRMS 4.9 / 6.6 / 8.6 % (min / mean / max) with chunks of 16 against
+        2.4 / 2.75 / 3.2 % with single samples (torch's engine: 1.9 / 2.7 / 3.5 %).
+        """
+        return rng.permutation(self.index.shape[0])
 
     def _validation_mse(self, w: list[np.ndarray]) -> float:
         from tirelake.models import rnn_kernels

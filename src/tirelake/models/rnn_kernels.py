@@ -73,38 +73,6 @@ def batch_rows(
     return k
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def project(U: np.ndarray, rows: np.ndarray, n_rows: int, w_ih: np.ndarray, P: np.ndarray) -> None:
-    """``P[i] = W_ih · U[rows[i]]`` for the first ``n_rows`` rows (no bias: the cells add b_ih).
-
-    Compiled rather than numpy's BLAS: these are (≈150 × 213) · (213 × 30) products, which
-    OpenBLAS splits over its threads; on the shared 2-core machine that made each 50–100x slower
-    (7 ms instead of 70 µs), and a thread pool of fits would fight over the same BLAS threads.
-    One thread each, here, also keeps a fit's arithmetic independent of what else runs.
-    """
-    h3, features = w_ih.shape
-    for i in range(n_rows):
-        u = U[rows[i]]
-        for c in range(h3):
-            acc = np.float32(0.0)
-            for f in range(features):
-                acc += w_ih[c, f] * u[f]
-            P[i, c] = acc
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def project_grad(g_p: np.ndarray, U: np.ndarray, rows: np.ndarray, n_rows: int, g_w_ih: np.ndarray) -> None:
-    """``g_w_ih = Σ_i g_p[i] ⊗ U[rows[i]]`` over the first ``n_rows`` rows (∂loss/∂W_ih)."""
-    h3, features = g_w_ih.shape
-    g_w_ih[:] = 0.0
-    for i in range(n_rows):  # float32 sums of ≈ 150 terms: float64 here cost 1.7x and changed nothing
-        u = U[rows[i]]
-        for c in range(h3):
-            g = g_p[i, c]
-            for f in range(features):
-                g_w_ih[c, f] += g * u[f]
-
-
 BLOCK = 128  # samples advanced together: the inner loops run over them (vectorised)
 
 
@@ -430,8 +398,6 @@ def warm_up() -> None:
         np.zeros((1, dense), f32),
         np.zeros(1, f32),
     )
-    project(np.ones((1, 3), f32), rows8, 1, np.ones((3 * hidden, 3), f32), P)
-    project_grad(P, np.ones((1, 3), f32), rows8, 1, np.empty((3 * hidden, 3), f32))
     forward(P, index, *weights, np.empty(4, f32))
     grads = (np.empty_like(P), *(np.empty_like(w) for w in weights))
     forward_backward(P, local, ids, np.zeros(4, f32), 1, *weights, *grads)
