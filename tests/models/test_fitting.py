@@ -145,3 +145,12 @@ def test_estimators_that_hold_the_gil_are_fitted_in_worker_processes(fz):
     alone = evaluate(fz, _ProcessRecorder(), ("paper", "kfold"), {"kfold": {"n_splits": 4}})
     assert alone["paper"].model.pid_ == os.getpid()
     assert _fold_values(alone) == _fold_values(results)
+
+
+def test_a_failing_progress_report_never_fails_a_fit(fz):
+    def broken(progress: FitProgress) -> None:
+        raise RuntimeError("the log is gone")
+
+    with FitPool(2, broken) as pool:
+        result = evaluate(fz, _Recorder(), ("kfold",), {"kfold": {"n_splits": 3}}, pool=pool)
+    assert len(result["kfold"].folds) == 3

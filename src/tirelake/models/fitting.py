@@ -30,6 +30,7 @@ line of the CLI and the Prefect run's log.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -94,10 +95,12 @@ def default_workers(requested: int | None = 0) -> int:
 
 
 class FitPool:
-    """Runs fit jobs in ``workers`` threads (1: in the calling thread, at submission).
+    """Runs fit jobs in ``workers`` threads, or worker processes for ``process=True`` jobs
+    (1 worker: every job in the calling thread, at submission).
 
-    ``on_progress`` is called (from the thread that finished a fit, one call at a time) after each
-    fit. Use as a context manager, or call ``close`` to wait for every job and release the threads.
+    ``on_progress`` is called (one call at a time) after each fit; an error in it is dropped:
+    progress is for people and never fails a fit. Use as a context manager, or call ``close`` to
+    wait for every job and release the threads and processes.
     """
 
     def __init__(self, workers: int = 1, on_progress: Callable[[FitProgress], None] | None = None):
@@ -169,7 +172,8 @@ class FitPool:
                 remaining = elapsed * max(0.0, self._cost_total - self._cost_done) / self._cost_done
             progress = FitProgress(self._done, self._total, elapsed, remaining, label)
             if self.on_progress is not None:
-                self.on_progress(progress)
+                with contextlib.suppress(Exception):
+                    self.on_progress(progress)
 
     def close(self) -> None:
         if self._processes is not None:
