@@ -423,64 +423,28 @@ def submit(
     return PendingProtocol(plan, dataset, estimator.method, futures)
 
 
-def paper_split(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    train_fraction: float = 0.70,
-    val_fraction: float = 0.15,
-    random_state: int = 0,
-) -> ProtocolResult:
-    """The paper's protocol: one random 70 / 15 / 15 split of revolutions; keeps the fitted model."""
-    plan = plan_paper(
-        dataset, train_fraction=train_fraction, val_fraction=val_fraction, random_state=random_state
-    )
+def _run(plan: ProtocolPlan, dataset: ForceDataset, estimator: ForceEstimator) -> ProtocolResult:
     return submit(plan, dataset, estimator).result()
 
 
-def kfold(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    n_splits: int = 10,
-    val_fraction: float = 0.15,
-    random_state: int = 0,
-) -> ProtocolResult:
-    """The paper's 10-fold cross-validation over shuffled revolutions."""
-    plan = plan_kfold(dataset, n_splits=n_splits, val_fraction=val_fraction, random_state=random_state)
-    return submit(plan, dataset, estimator).result()
+def paper_split(dataset: ForceDataset, estimator: ForceEstimator, **options: Any) -> ProtocolResult:
+    """The paper's protocol (``plan_paper``'s options); fitted here, keeps the fitted model."""
+    return _run(plan_paper(dataset, **options), dataset, estimator)
 
 
-def grouped_kfold(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    n_splits: int = 10,
-    val_fraction: float = 0.15,
-    random_state: int = 0,
-    few_groups: Literal["reduce", "error"] = "reduce",
-) -> ProtocolResult:
-    """k-fold over whole runs (GroupKFold); with fewer runs than folds, one run per fold (see module doc)."""
-    plan = plan_grouped(
-        dataset,
-        n_splits=n_splits,
-        val_fraction=val_fraction,
-        random_state=random_state,
-        few_groups=few_groups,
-    )
-    return submit(plan, dataset, estimator).result()
+def kfold(dataset: ForceDataset, estimator: ForceEstimator, **options: Any) -> ProtocolResult:
+    """The paper's 10-fold cross-validation (``plan_kfold``'s options), fitted here."""
+    return _run(plan_kfold(dataset, **options), dataset, estimator)
 
 
-def leave_one_day_out(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    val_fraction: float = 0.15,
-    random_state: int = 0,
-) -> ProtocolResult:
-    """One fold per test day: train on the other days, test on the held-out one."""
-    plan = plan_lodo(dataset, val_fraction=val_fraction, random_state=random_state)
-    return submit(plan, dataset, estimator).result()
+def grouped_kfold(dataset: ForceDataset, estimator: ForceEstimator, **options: Any) -> ProtocolResult:
+    """k-fold over whole runs (``plan_grouped``'s options), fitted here."""
+    return _run(plan_grouped(dataset, **options), dataset, estimator)
+
+
+def leave_one_day_out(dataset: ForceDataset, estimator: ForceEstimator, **options: Any) -> ProtocolResult:
+    """One fold per test day (``plan_lodo``'s options), fitted here."""
+    return _run(plan_lodo(dataset, **options), dataset, estimator)
 
 
 def _fit_all(dataset: ForceDataset, estimator: ForceEstimator, train: np.ndarray, val: np.ndarray):

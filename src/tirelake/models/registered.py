@@ -238,34 +238,13 @@ def submit_registered(
     return PendingRole(dataset, pending, model, confidence, adaptive, dict(domain or {}), tuple(reused))
 
 
-def train_registered(
-    dataset: ForceDataset,
-    estimator: ForceEstimator,
-    *,
-    n_splits: int = 10,
-    random_state: int = 0,
-    confidence: float = 0.9,
-    adaptive: bool = False,
-    domain: dict[str, Any] | None = None,
-    reuse: dict[str, ProtocolResult] | None = None,
-    pool: FitPool | None = None,
-) -> RegisteredRole:
+def train_registered(dataset: ForceDataset, estimator: ForceEstimator, **options: Any) -> RegisteredRole:
     """Evaluate by runs and day held out, fit on all runs, calibrate the interval and the domain.
 
-    ``reuse``: the paper role's results on the *same* samples (Fz: the paper trains it on every
-    maneuver already); their grouped and lodo folds are taken over instead of refitted.
+    ``options``: those of ``submit_registered`` (``reuse`` may be finished results); fitted here,
+    or in the ``pool`` given.
     """
-    return submit_registered(
-        dataset,
-        estimator,
-        n_splits=n_splits,
-        random_state=random_state,
-        confidence=confidence,
-        adaptive=adaptive,
-        domain=domain,
-        reuse=reuse,
-        pool=pool,
-    ).result()
+    return submit_registered(dataset, estimator, **options).result()
 
 
 def _frame(
