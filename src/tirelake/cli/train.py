@@ -1,7 +1,8 @@
 """``tirelake train``: train (force, method) pairs under every protocol, tracked in MLflow.
 
-One DVC stage per (force, method) calls ``tirelake train --target Fz --method nn``; without
-options every pair of params.yaml's ``train`` section is trained in turn.
+One DVC stage per method calls ``tirelake train --method nn`` (every force of params.yaml's
+``train.forces``); without options every pair of the ``train`` section is trained. All the fits of
+the chosen pairs share one pool (``models.fitting``), so a stage keeps both cores busy.
 """
 
 from __future__ import annotations
