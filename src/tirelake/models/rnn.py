@@ -229,10 +229,7 @@ class RecurrentRegressor(ForceEstimator):
             opt = torch.optim.SGD(net.parameters(), lr=learning_rate, fused=True)
         n, bs = xs.shape[0], int(self.batch_size)
         best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-        best_val, best_epoch, epoch = float("inf"), 0, 0
-        val_curve: list[float] = []
-        seconds: list[float] = []
-        start = time.perf_counter()
+        epochs, epoch = _Epochs(self.patience, self.max_seconds), 0
         for epoch in range(self.max_epochs):
             net.train()
             order = torch.randperm(n, generator=gen)
@@ -245,23 +242,15 @@ class RecurrentRegressor(ForceEstimator):
             net.eval()
             with torch.no_grad():
                 val = float(torch.mean((net(xv) - yv) ** 2))
-            val_curve.append(val)
-            seconds.append(time.perf_counter() - start)
-            if val < best_val:
-                best_val, best_epoch = val, epoch
+            if epochs.improved(epoch, val):
                 for k, v in net.state_dict().items():
                     best_state[k].copy_(v)
-            elif self.patience is not None and epoch - best_epoch >= self.patience:
+            elif epochs.out_of_patience(epoch):
                 break
-            if self.max_seconds is not None and seconds[-1] >= self.max_seconds:
+            if epochs.out_of_time():
                 break
-        self.state_ = {k: v.numpy().copy() for k, v in best_state.items()}
-        self.best_epoch_ = best_epoch
-        self.n_epochs_ = epoch + 1
-        self.history_ = {"val_mse_scaled": np.array(val_curve), "seconds": np.array(seconds)}
-        self.learning_rate_ = learning_rate
-        self._net = None
-        return best_val
+        state = {k: v.numpy().copy() for k, v in best_state.items()}
+        return epochs.finish(self, state, epoch + 1, learning_rate)
 
     def _module(self) -> Any:
         """The torch module for prediction, rebuilt from the numpy weights once and cached."""
@@ -284,6 +273,45 @@ class RecurrentRegressor(ForceEstimator):
 
         with torch_threads(self.num_threads), torch.no_grad():
             return self._module()(torch.from_numpy(X)).numpy().astype(np.float64)
+
+
+class _Epochs:
+    """One training attempt's epochs, for both engines: the validation curve, the best epoch, and
+    when to stop (``patience`` epochs without improvement, or ``max_seconds``)."""
+
+    def __init__(self, patience: int | None, max_seconds: float | None) -> None:
+        self.patience, self.max_seconds = patience, max_seconds
+        self.best_val, self.best_epoch = float("inf"), 0
+        self.curve: list[float] = []
+        self.seconds: list[float] = []
+        self.start = time.perf_counter()
+
+    def improved(self, epoch: int, val: float) -> bool:
+        """Record the epoch's validation MSE; True when it is the best so far (keep the weights)."""
+        self.curve.append(val)
+        self.seconds.append(time.perf_counter() - self.start)
+        if val < self.best_val:
+            self.best_val, self.best_epoch = val, epoch
+            return True
+        return False
+
+    def out_of_patience(self, epoch: int) -> bool:
+        return self.patience is not None and epoch - self.best_epoch >= self.patience
+
+    def out_of_time(self) -> bool:
+        return self.max_seconds is not None and self.seconds[-1] >= self.max_seconds
+
+    def finish(
+        self, est: RecurrentRegressor, state: dict[str, np.ndarray], n_epochs: int, lr: float
+    ) -> float:
+        """Give the estimator the best weights and the attempt's record; return the best MSE."""
+        est.state_ = state
+        est.best_epoch_ = self.best_epoch
+        est.n_epochs_ = n_epochs
+        est.history_ = {"val_mse_scaled": np.array(self.curve), "seconds": np.array(self.seconds)}
+        est.learning_rate_ = lr
+        est._net = None
+        return self.best_val
 
 
 def dedupe_revolutions(X: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -404,10 +432,7 @@ class _NumbaTraining:
         step = 0
         U, index, y, bs = self.U, self.index, self.y, self.batch_size
         best = flat.copy()
-        best_val, best_epoch, epoch = float("inf"), 0, 0
-        val_curve: list[float] = []
-        seconds: list[float] = []
-        start = time.perf_counter()
+        epochs, epoch = _Epochs(est.patience, est.max_seconds), 0
         for epoch in range(est.max_epochs):
             order = self._order(rng)
             for lo in range(0, order.shape[0], bs):
@@ -422,20 +447,11 @@ class _NumbaTraining:
                     rnn_kernels.adam_step(flat, grad, m, v, learning_rate, 0.9, 0.999, 1e-8, step)
                 else:
                     flat -= np.float32(learning_rate) * grad
-            val = self._validation_mse(w)
-            val_curve.append(val)
-            seconds.append(time.perf_counter() - start)
-            if val < best_val:
-                best_val, best_epoch = val, epoch
+            if epochs.improved(epoch, self._validation_mse(w)):
                 np.copyto(best, flat)
-            elif est.patience is not None and epoch - best_epoch >= est.patience:
+            elif epochs.out_of_patience(epoch):
                 break
-            if est.max_seconds is not None and seconds[-1] >= est.max_seconds:
+            if epochs.out_of_time():
                 break
-        est.state_ = {name: a.copy() for (name, _, _), a in zip(self.layout, self._views(best), strict=True)}
-        est.best_epoch_ = best_epoch
-        est.n_epochs_ = epoch + 1
-        est.history_ = {"val_mse_scaled": np.array(val_curve), "seconds": np.array(seconds)}
-        est.learning_rate_ = learning_rate
-        est._net = None
-        return best_val
+        state = {name: a.copy() for (name, _, _), a in zip(self.layout, self._views(best), strict=True)}
+        return epochs.finish(est, state, epoch + 1, learning_rate)

@@ -173,6 +173,24 @@ def _dense_block(
             out[s] += wo * sig
 
 
+@njit(cache=True, nogil=True)
+def _block_scratch(steps: int, hidden: int, dense: int):
+    """One block's forward buffers (``_forward_block``, ``_dense_block``), for both passes:
+    states hs (T + 1, H, B); r, z, n, W_hn h + b_hn (T, H, B); pt, a (3H, B); s_d (D, B); out (B,)."""
+    f32 = np.float32
+    return (
+        np.empty((steps + 1, hidden, BLOCK), f32),
+        np.empty((steps, hidden, BLOCK), f32),
+        np.empty((steps, hidden, BLOCK), f32),
+        np.empty((steps, hidden, BLOCK), f32),
+        np.empty((steps, hidden, BLOCK), f32),
+        np.empty((3 * hidden, BLOCK), f32),
+        np.empty((3 * hidden, BLOCK), f32),
+        np.empty((dense, BLOCK), f32),
+        np.empty(BLOCK, f32),
+    )
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def forward(
     P: np.ndarray,
@@ -188,14 +206,7 @@ def forward(
 ) -> None:
     """The network's output for every sample: ``index`` (n, T) are rows of ``P`` (projections)."""
     n_samples, steps = index.shape
-    hidden = w_hh.shape[1]
-    h3 = 3 * hidden
-    hs = np.empty((steps + 1, hidden, BLOCK), np.float32)
-    r, z = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
-    nn, hn = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
-    pt, a = np.empty((h3, BLOCK), np.float32), np.empty((h3, BLOCK), np.float32)
-    s_d = np.empty((w_d.shape[0], BLOCK), np.float32)
-    o = np.empty(BLOCK, np.float32)
+    hs, r, z, nn, hn, pt, a, s_d, o = _block_scratch(steps, w_hh.shape[1], w_d.shape[0])
     for s0 in range(0, n_samples, BLOCK):
         nb = min(BLOCK, n_samples - s0)
         _forward_block(P, index, s0, nb, b_ih, w_hh, b_hh, hs, r, z, nn, hn, pt, a)
@@ -252,12 +263,8 @@ def forward_backward(
     acc_b_d = np.zeros(dense)
     acc_w_o = np.zeros(dense)
     acc_b_o = 0.0
-    hs = np.empty((steps + 1, hidden, BLOCK), np.float32)
-    r, z = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
-    nn, hn = np.empty((steps, hidden, BLOCK), np.float32), np.empty((steps, hidden, BLOCK), np.float32)
-    pt, a = np.empty((h3, BLOCK), np.float32), np.empty((h3, BLOCK), np.float32)
-    s_d, da_d = np.empty((dense, BLOCK), np.float32), np.empty((dense, BLOCK), np.float32)
-    o, d_out = np.empty(BLOCK, np.float32), np.empty(BLOCK, np.float32)
+    hs, r, z, nn, hn, pt, a, s_d, o = _block_scratch(steps, hidden, dense)
+    da_d, d_out = np.empty((dense, BLOCK), np.float32), np.empty(BLOCK, np.float32)
     dh, dh_prev = np.empty((hidden, BLOCK), np.float32), np.empty((hidden, BLOCK), np.float32)
     gp, gh = np.empty((h3, BLOCK), np.float32), np.empty((h3, BLOCK), np.float32)
     scale = np.float32(2.0 / n_samples)
