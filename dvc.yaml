@@ -29,9 +29,11 @@ stages:
           cache: false
 
   ingest:
-    cmd: tirelake ingest data/campaigns/demo --lake data/lake
+    # the pipeline's campaign: params.yaml ingest.campaign (the simulated demo by default), passed to
+    # every stage below, so a lake holding other campaigns too is never an error for the pipeline
+    cmd: tirelake ingest ${ingest.campaign} --lake data/lake
     deps:
-      - data/campaigns/demo
+      - ${ingest.campaign}
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
       - src/tirelake/config.py
@@ -55,7 +57,7 @@ stages:
       - data/lake/campaigns
 
   featurize:
-    cmd: tirelake featurize --lake data/lake
+    cmd: tirelake featurize --lake data/lake --campaign ${ingest.campaign}
     deps:
       - data/lake/runs
       - data/lake/signals
@@ -71,6 +73,7 @@ stages:
       - src/tirelake/cli/featurize.py
       - src/tirelake/lake
       - src/tirelake/rig/__init__.py
+      - src/tirelake/rig/campaign.py  # the campaign named by its folder: its id from campaign.yaml
       - src/tirelake/rig/test_plan.py
     params:
       - featurize.cutoff_hz
@@ -103,7 +106,7 @@ stages:
     # core (a stage per (force, method) paid the start-up of the tools fifteen times)
     foreach: ${train.methods}
     do:
-      cmd: tirelake train --method ${item} --out data/models
+      cmd: tirelake train --method ${item} --campaign ${ingest.campaign} --out data/models
       deps:
         - data/lake/revolutions
         - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
@@ -118,6 +121,8 @@ stages:
         - src/tirelake/flows/__init__.py
         - src/tirelake/flows/training.py
         - src/tirelake/lake
+        - src/tirelake/rig/__init__.py  # the campaign named by its folder: its id from campaign.yaml
+        - src/tirelake/rig/campaign.py
         - src/tirelake/tracking.py
       params:
         - train.${item}
@@ -136,8 +141,8 @@ stages:
   calibration-effect:
     # the fast methods on corrected and on uncorrected windows (the sensor's self-calibration)
     cmd: >-
-      tirelake calibration-effect --lake data/lake --out reports/calibration_effect.json
-      --models data/models
+      tirelake calibration-effect --lake data/lake --campaign ${ingest.campaign}
+      --out reports/calibration_effect.json --models data/models
     deps:
       - data/lake/revolutions
       - data/lake/sensor_calibration
@@ -157,6 +162,8 @@ stages:
       - src/tirelake/flows/__init__.py
       - src/tirelake/flows/training.py
       - src/tirelake/lake
+      - src/tirelake/rig/__init__.py  # the campaign named by its folder: its id from campaign.yaml
+      - src/tirelake/rig/campaign.py
       - src/tirelake/tracking.py
     params:
       - train.methods
@@ -171,7 +178,9 @@ stages:
           cache: false
 
   report:
-    cmd: tirelake report --models data/models --lake data/lake --out reports --no-print  # make demo prints it
+    cmd: >-
+      tirelake report --models data/models --lake data/lake --campaign ${ingest.campaign} --out reports
+      --no-print
     deps:
       - data/models
       - data/lake/revolutions
@@ -192,11 +201,13 @@ stages:
       - src/tirelake/flows/__init__.py
       - src/tirelake/flows/training.py
       - src/tirelake/lake
+      - src/tirelake/rig/__init__.py  # the campaign named by its folder: its id from campaign.yaml
+      - src/tirelake/rig/campaign.py
       - src/tirelake/tracking.py
     params:
       - report.figure_method
       - train.champion_protocol
-    outs:
+    outs:  # `make demo` prints the table, once, at the end
       - reports/nrms_table.md:
           cache: false
       - reports/figures:

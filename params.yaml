@@ -8,8 +8,10 @@ simulate:
   truth: data/truth/demo   # the simulator's ground truth, kept apart from what a rig hands over
 
 ingest:
-  campaign: data/campaigns/demo
-  lake: data/lake
+  campaign: data/campaigns/demo  # the campaign dvc.yaml's pipeline ingests, trains and reports: every
+                                 # stage passes it (its id is read from its campaign.yaml), so a lake
+                                 # holding other campaigns too is never an error for the pipeline
+  lake: data/lake                # the pipeline's lake, versioned by DVC (the CLI's default too)
   workers: 0               # processes/threads for the per-run work; 0 = one per core
   fsync: false             # fsync every part before the rename (slower; for power-loss safety)
   # The keys below are part of each run's input hash: changing one re-ingests.
@@ -83,3 +85,11 @@ train:
 report:
   out: reports             # nrms_table.md, metrics.json, figures/, plots/
   figure_method: nn        # the estimator drawn in the per-condition figures (the paper's choice)
+
+# The Prefect flows (`make serve`'s deployments) when a run names no lake: a working area of their
+# own, outside what DVC versions, so `prefect deployment run …` never changes what `dvc status`
+# checks (the pipeline's data/lake, data/models, reports/). The lab's live lake; -p lake=… for another.
+flows:
+  lake: data/lab/lake
+  models: data/lab/models  # train-models and the pipeline's training outputs (<force>-<method>/)
+  reports: reports/pipeline  # the pipeline's and the report flow's tables: <reports>/<campaign id>/

@@ -58,6 +58,14 @@ DEFAULTS: dict[str, Any] = {
         "physics": {},
     },
     "report": {"out": "reports", "figure_method": "nn"},
+    # The Prefect flows' own working area (`make serve`'s deployments): dvc.yaml's pipeline owns
+    # data/lake, data/models and reports/, so a flow run that names no lake must not write there
+    # (`dvc status` would list every stage changed, and the next `dvc repro` would remove it).
+    "flows": {
+        "lake": "data/lab/lake",
+        "models": "data/lab/models",
+        "reports": "reports/pipeline",
+    },
 }
 
 

@@ -95,7 +95,7 @@ def test_fan_out_on_two_worker_processes_gives_the_same_lake_and_metrics(
             default = tire_force_pipeline(lake=str(root / "lake-default"), **common, return_state=True)
         assert default.is_completed(), default.message
         by_default = default.result()
-        default_models = model_metrics(root / "data" / "models")
+        default_models = model_metrics(Path(by_default["models"]))  # the flows' own, not DVC's
         with (
             LocalCluster(
                 n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
@@ -114,7 +114,7 @@ def test_fan_out_on_two_worker_processes_gives_the_same_lake_and_metrics(
             by_dask = fanned.result()
             tasks = list(stream.data)
             workers = set(cluster.scheduler_info["workers"])
-        dask_models = model_metrics(root / "data" / "models")
+        dask_models = model_metrics(Path(by_dask["models"]))
 
     # The same lake, byte for byte.
     default_lake, dask_lake = lake_files(root / "lake-default"), lake_files(root / "lake-dask")

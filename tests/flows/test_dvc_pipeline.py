@@ -1,7 +1,11 @@
 """A real `dvc repro` of the smoke preset in a temporary git clone of this repository.
 
-Then a parameter change must rerun exactly the stages that depend on it, and `dvc push` /
-`dvc pull` into an empty cache must restore the outputs byte for byte.
+Before it, the README's smoke deployment (`make serve`, then `prefect deployment run
+'tire-force-pipeline/local' -p campaign=data/campaigns/smoke --watch`) runs in the same checkout,
+and after it a flow run again: neither may change what DVC versions (`dvc status` clean, the
+repro's lake holding its own campaign only). Then a parameter change must rerun exactly the stages
+that depend on it, and `dvc push` / `dvc pull` into an empty cache must restore the outputs byte
+for byte.
 """
 
 from __future__ import annotations
@@ -37,8 +41,11 @@ def _digest(folder: Path) -> dict[str, str]:
     }
 
 
+DVC_DATA = ("lake", "models", "campaigns/demo", "truth/demo")  # what dvc.yaml's stages write under data/
+
+
 @pytest.fixture(scope="module")
-def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str]]:
+def clone(tmp_path_factory: pytest.TempPathFactory, serving, deployment_runs) -> tuple[Path, dict[str, str]]:
     root = tmp_path_factory.mktemp("dvc")
     repo = root / "clone"
     subprocess.run(["git", "clone", "-q", str(REPO), str(repo)], check=True)
@@ -61,9 +68,51 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str
     }
     env.pop("TIRELAKE_ROOT", None)
     (repo / "reports" / "bench" / "demo.json").unlink(missing_ok=True)  # the clone measures its own run
-    # what `make demo` runs: dvc repro through the demo's timer (benchmarks/bench_demo.py)
-    _run([sys.executable, "-m", "benchmarks.bench_demo"], repo, env)
+    tirelake = str(Path(sys.executable).with_name("tirelake"))
+    smoke = "data/campaigns/smoke"
+    with pytest.MonkeyPatch.context() as mp:
+        for key in ("MLFLOW_TRACKING_URI", "TIRELAKE_ROOT"):
+            mp.delenv(key, raising=False)  # the served project's own, as `make serve` sets them
+        with serving(repo) as served:
+            # the README's order with the smoke deployment first, before any `dvc repro`
+            _run([tirelake, "simulate", "--preset", "smoke", "--out", smoke], repo, env)
+            [(code, output)] = deployment_runs(served, [f"campaign={smoke}"])
+            assert code == 0, output[-4000:]
+            # what `make demo` runs: dvc repro through the demo's timer (benchmarks/bench_demo.py)
+            _run([sys.executable, "-m", "benchmarks.bench_demo"], repo, env)
+            after_repro = _run(["dvc", "status"], repo, env)
+            # and a flow run after it: the ingest deployment, into the flows' lake
+            [(code, output)] = deployment_runs(
+                served, [f"campaign={smoke}"], deployment="ingest-campaign/local"
+            )
+            assert code == 0, output[-4000:]
+    (root / "status-after-repro.txt").write_text(after_repro)  # for the test below
+    (root / "status-after-flow.txt").write_text(_run(["dvc", "status"], repo, env))
     return repo, env
+
+
+def test_the_smoke_deployment_leaves_the_pipeline_clean(clone: tuple[Path, dict[str, str]]) -> None:
+    """The README's exploratory path writes the flows' own area (params.yaml ``flows``), never the
+    lake and models DVC versions: `dvc status` is clean after the repro and after a later flow run,
+    and each lake holds what it should."""
+    from tirelake.config import load_params
+    from tirelake.flows.featurize import lake_campaigns
+    from tirelake.rig.campaign import read_campaign_yaml
+
+    repo, _ = clone
+    for when in ("after-repro", "after-flow"):
+        status = (repo.parent / f"status-{when}.txt").read_text()
+        assert "Data and pipelines are up to date" in status, f"{when}: {status}"
+    area = load_params(repo)["flows"]
+    smoke = read_campaign_yaml(repo / "data" / "campaigns" / "smoke" / "campaign.yaml").campaign_id
+    demo = read_campaign_yaml(repo / "data" / "campaigns" / "demo" / "campaign.yaml").campaign_id
+    assert lake_campaigns(repo / area["lake"]) == [smoke]
+    assert lake_campaigns(repo / "data" / "lake") == [demo]
+    assert (repo / area["models"] / smoke / "Fx-nn" / "metrics.json").is_file()
+    assert (repo / area["reports"] / smoke / "nrms_table.md").is_file()
+    assert sorted(p.name for p in (repo / "data" / "models").iterdir()) == sorted(
+        f"{f}-{m}" for f in ("Fx", "Fy", "Fz") for m in ("nn", "rf")
+    )
 
 
 def test_the_demo_says_what_it_will_do_and_times_every_stage(clone: tuple[Path, dict[str, str]]) -> None:
@@ -137,12 +186,14 @@ def test_a_forest_parameter_reruns_only_the_forest_and_the_report(clone: tuple[P
 
 def test_push_then_pull_into_an_empty_cache_restores_the_outputs(clone: tuple[Path, dict[str, str]]) -> None:
     repo, env = clone
-    before = _digest(repo / "data")
+    tracked = [repo / "data" / part for part in DVC_DATA]
+    before = [_digest(folder) for folder in tracked]
     _run(["dvc", "push"], repo, env)
     shutil.rmtree(repo / ".dvc" / "cache")
-    shutil.rmtree(repo / "data")
+    for folder in tracked:
+        shutil.rmtree(folder)
     _run(["dvc", "pull"], repo, env)
-    assert _digest(repo / "data") == before
+    assert [_digest(folder) for folder in tracked] == before and all(before)
     assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
 
 

@@ -6,9 +6,7 @@ process started is stopped by its process id, even when the test fails.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import re
 import socket
 import subprocess
@@ -23,24 +21,8 @@ import yaml
 from tirelake import services
 
 REPO = Path(__file__).resolve().parents[2]
-PREFECT = Path(sys.executable).with_name("prefect")
 FORCES = ["Fx", "Fy", "Fz"]
 METHODS = ["nn", "physics"]
-
-
-def two_free_ports() -> tuple[int, int]:
-    first = services.free_port()
-    second = services.free_port()
-    while second == first:
-        second = services.free_port()
-    return first, second
-
-
-def gone(pid: int) -> bool:
-    try:
-        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
-    except psutil.NoSuchProcess:
-        return True
 
 
 # ------------------------------------------------------------------------------------- fast
@@ -144,53 +126,12 @@ def test_a_taken_port_is_named_and_nothing_starts(tmp_path: Path) -> None:
 
 
 @pytest.fixture
-def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cheap_project):
+def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cheap_project, serving):
     """The three services of a temporary project on free ports; stopped by pid afterwards, always."""
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     root = cheap_project(tmp_path / "project", FORCES, METHODS)
-    prefect_port, mlflow_port = two_free_ports()
-    s = services.settings(root, prefect_port=prefect_port, mlflow_port=mlflow_port, timeout_s=300, poll_s=2)
-    lines: list[str] = []
-    try:
-        services.start(s, echo=lines.append)
+    with serving(root) as s:
         yield s
-    finally:
-        records = [r for r in (services.read_record(s, n) for n in services.SERVICES) if r is not None]
-        family = {r.pid: r.name for r in records}
-        for record in records:  # what the services started themselves: flow runs, the UI's worker
-            with contextlib.suppress(psutil.NoSuchProcess):
-                family |= {
-                    c.pid: f"a child of {record.name}" for c in psutil.Process(record.pid).children(True)
-                }
-        services.stop(s, echo=lines.append)
-        left = {pid: name for pid, name in family.items() if not gone(pid)}
-        assert not left, f"still running after stop: {left}"
-
-
-def _deployment_runs(s: services.Settings, *runs: list[str]) -> list[tuple[int, str]]:
-    """``prefect deployment run 'tire-force-pipeline/local' -p … --watch``, one command per parameter
-    list, all at once (the serving process runs the flow runs side by side); (exit status, output)
-    of each. A command still running when the test gives up is killed, by its pid."""
-    env = {**os.environ, **services.client_env(s), "COLUMNS": "250"}  # rich wraps at 80 otherwise
-    procs: list[subprocess.Popen[str]] = []
-    try:
-        for params in runs:
-            cmd = [str(PREFECT), "deployment", "run", "tire-force-pipeline/local", "--watch"]
-            cmd += ["--watch-timeout", "900"]
-            for p in params:
-                cmd += ["-p", p]
-            procs.append(
-                subprocess.Popen(
-                    cmd, env=env, cwd=s.root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-                )
-            )
-        outputs = [proc.communicate(timeout=1000)[0] for proc in procs]
-        return [(proc.returncode, out) for proc, out in zip(procs, outputs, strict=True)]
-    finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
 
 
 def _api(s: services.Settings, path: str, body: dict) -> list[dict]:
@@ -203,7 +144,9 @@ def _api(s: services.Settings, path: str, body: dict) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_the_served_pipeline_from_prefect_deployment_run(served: services.Settings, smoke_dir: Path) -> None:
+def test_the_served_pipeline_from_prefect_deployment_run(
+    served: services.Settings, smoke_dir: Path, deployment_runs, process_gone
+) -> None:
     from mlflow.tracking import MlflowClient
 
     from tirelake.flows.pipeline import NRMS_VIEW
@@ -216,7 +159,7 @@ def test_the_served_pipeline_from_prefect_deployment_run(served: services.Settin
 
     # The run a lab engineer starts, and beside it three with a wrong parameter each.
     missing = s.root / "no-such-campaign"
-    (code, output), *wrong = _deployment_runs(
+    (code, output), *wrong = deployment_runs(
         s,
         [f"campaign={smoke_dir}"],
         [f"campaign={missing}"],
@@ -231,9 +174,15 @@ def test_the_served_pipeline_from_prefect_deployment_run(served: services.Settin
     assert {pair for pair, _ in done} == {f"{f}-{m}" for f in FORCES for m in METHODS}, output[-4000:]
     flow_run_id = re.search(r"UUID: ([0-9a-f-]{36})", output).group(1)
 
-    # The lake: runs and revolutions of the campaign, in the project's default lake.
-    lake = s.root / "data" / "lake"
+    # The lake: runs and revolutions of the campaign, in the flows' own lake (params.yaml flows.lake),
+    # and nothing in the lake, models and reports the DVC pipeline versions.
+    from tirelake.config import load_params
+
     campaign = yaml.safe_load((smoke_dir / "campaign.yaml").read_text())["campaign_id"]
+    area = load_params(s.root)["flows"]
+    lake = s.root / area["lake"]
+    assert not (s.root / "data" / "lake").exists() and not (s.root / "data" / "models").exists()
+    assert (s.root / area["models"] / campaign / "Fz-nn" / "metrics.json").is_file()
     runs = scan_table(lake, "runs", campaign=campaign).collect()
     assert runs.height == len(list(smoke_dir.glob("*/*.tdms")))
     assert set(runs["status"]) <= {"ingested", "unlabelled"} and (runs["status"] == "ingested").sum() > 40
@@ -282,7 +231,7 @@ def test_the_served_pipeline_from_prefect_deployment_run(served: services.Settin
     nrms = by_key["nrms-table"]
     assert nrms["type"] == "markdown" and "NRMS" in nrms["data"] and "| Fz |" in nrms["data"]
     assert s.mlflow_url in by_key["mlflow-nrms-view"]["data"]
-    assert (s.root / "reports" / "pipeline" / campaign / "nrms_table.md").is_file()
+    assert (s.root / area["reports"] / campaign / "nrms_table.md").is_file()
     subflows = _api(s, "/flow_runs/filter", {"flow_runs": {"parent_flow_run_id": {"any_": [flow_run_id]}}})
     assert len(subflows) == 3
 
@@ -311,5 +260,5 @@ def test_the_served_pipeline_from_prefect_deployment_run(served: services.Settin
     result = CliRunner().invoke(app, ["stop", "--project", str(s.root)])
     assert result.exit_code == 0, result.output
     assert all(f"{n}: stopped (pid {pid}" in result.output for n, pid in pids.items()), result.output
-    assert all(gone(pid) for pid in [*pids.values(), *children])
+    assert all(process_gone(pid) for pid in [*pids.values(), *children])
     assert not list(s.run_dir.glob("*.pid"))

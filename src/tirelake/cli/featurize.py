@@ -52,7 +52,11 @@ LakeOption = Annotated[
     typer.Option("--lake", help="The lake: a folder, or s3://bucket/prefix (default: params.yaml)."),
 ]
 CampaignOption = Annotated[
-    str | None, typer.Option("--campaign", help="Only this campaign id (default: all).")
+    str | None,
+    typer.Option(
+        "--campaign",
+        help="Only this campaign: its id, or its folder (the id from its campaign.yaml). Default: all.",
+    ),
 ]
 WorkersOption = Annotated[
     int | None, typer.Option("--workers", help="Runs in parallel (default: one per core).")
@@ -77,13 +81,15 @@ def featurize_command(
     quiet: QuietOption = False,
 ) -> None:
     from tirelake.cli import fail
+    from tirelake.config import project_root
     from tirelake.flows.featurize import lake_campaigns, resolve_defaults
+    from tirelake.rig.campaign import named_campaign
 
     console = Console(soft_wrap=True)
     summaries: list[FeaturizeSummary] = []
     try:
         lake_dir, params = resolve_defaults(lake)
-        campaigns = [campaign] if campaign else lake_campaigns(lake_dir)
+        campaigns = [named_campaign(campaign, project_root())] if campaign else lake_campaigns(lake_dir)
         if not campaigns:
             raise BadInputError(
                 f"the lake {lake_dir} holds no campaign: run `tirelake ingest CAMPAIGN_DIR` first"

@@ -12,6 +12,7 @@ Also runnable as ``python -m tirelake.cli.ingest``.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -69,9 +70,12 @@ def ingest_command(
         root = project_root()
         params = load_params(root)
         section = params.get("ingest", {})
-        campaign = resolve(campaign_dir or section.get("campaign", "data/campaigns/demo"), root)
-        lake_dir = resolve_lake(lake or section.get("lake", "data/lake"), root)
+        campaign = resolve(campaign_dir or section["campaign"], root)
+        lake_dir = resolve_lake(lake or section["lake"], root)
         ingest_params = IngestParams.from_mapping(section)
+        warning = _outside_the_pipeline(root, params, campaign, lake_dir)
+        if warning:
+            typer.echo(f"tirelake: note: {warning}", err=True)
         progress = _progress(quiet)
         task = None
         with progress:
@@ -95,6 +99,30 @@ def ingest_command(
     unclean = any(o.status != "ingested" or o.action == "kept" for o in summary.outcomes)
     if strict and (unclean or any(n.lost for n in summary.notes)):
         raise typer.Exit(2)
+
+
+def _outside_the_pipeline(root: Path, params: dict, campaign: Path, lake: object) -> str | None:
+    """Why ingesting ``campaign`` into ``lake`` is not what it looks like, or None.
+
+    The lake dvc.yaml's pipeline versions (params.yaml ``ingest.lake``) holds the pipeline's campaign
+    (``ingest.campaign``); DVC removes a stage's outputs before it reruns it, so another campaign
+    ingested there by hand makes `dvc status` list the pipeline changed and is gone at the next
+    `dvc repro` of ingest. Not said inside the DVC stage itself (DVC sets ``DVC_STAGE``).
+    """
+    if os.environ.get("DVC_STAGE") or not (root / "dvc.yaml").is_file():
+        return None
+    section = params["ingest"]
+    pipeline_lake = resolve_lake(section["lake"], root)
+    pipeline_campaign = resolve(section["campaign"], root)
+    if str(lake) != str(pipeline_lake) or campaign.resolve() == pipeline_campaign.resolve():
+        return None
+    return (
+        f"{lake} is the lake dvc.yaml's pipeline versions, and {campaign} is not its campaign "
+        "(params.yaml ingest.campaign): `dvc status` will list the pipeline changed, and the next "
+        "`dvc repro` of ingest removes this campaign from the lake. For a lake of your own pass "
+        f"--lake (the Prefect flows' is {params['flows']['lake']}); to make it the pipeline's campaign, set "
+        "ingest.campaign to it and run `dvc repro`."
+    )
 
 
 def _progress(quiet: bool) -> Progress:

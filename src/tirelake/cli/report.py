@@ -23,6 +23,10 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             Path | None, typer.Option(help="Folder to write (default: params.yaml report.out)")
         ] = None,
+        campaign: Annotated[
+            str | None,
+            typer.Option(help="Only this campaign's outputs (id or folder; dvc.yaml passes ingest.campaign)"),
+        ] = None,
         show: Annotated[
             bool,
             typer.Option(
@@ -33,7 +37,9 @@ def register(app: typer.Typer) -> None:
         """Write <out>/nrms_table.md (the paper's Table 2 and our protocols), <out>/metrics.json
         (for `dvc metrics show`), <out>/figures/*.png and <out>/plots/*.csv (for `dvc plots show`),
         from the training step's <models>/<force>-<method>/ outputs; print the table."""
+        from tirelake.config import project_root
         from tirelake.report.step import build_report
+        from tirelake.rig.campaign import named_campaign
 
         params = load_params()
         report = params.get("report", {})
@@ -48,6 +54,7 @@ def register(app: typer.Typer) -> None:
             n_points=n_points,
             figure_method=report.get("figure_method", "nn"),
             calibration_effect_json=resolve(Path(report.get("out", "reports")) / "calibration_effect.json"),
+            campaign=named_campaign(campaign, project_root()) if campaign else None,
         )
         if show:
             typer.echo(result.markdown)
@@ -59,7 +66,10 @@ def register(app: typer.Typer) -> None:
     @app.command("calibration-effect")
     def calibration_effect_command(
         lake: Annotated[str | None, typer.Option(help="The lake (default: params.yaml train.lake)")] = None,
-        campaign: Annotated[str | None, typer.Option(help="The campaign, if the lake holds several")] = None,
+        campaign: Annotated[
+            str | None,
+            typer.Option(help="The campaign (id or folder), if the lake holds several (dvc.yaml passes it)"),
+        ] = None,
         out: Annotated[
             Path | None, typer.Option(help="JSON to write (default: <report.out>/calibration_effect.json)")
         ] = None,

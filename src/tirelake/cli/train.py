@@ -24,7 +24,11 @@ def register(app: typer.Typer) -> None:
             typer.Option(help="The lake: a folder or s3://bucket/prefix (default: params.yaml train.lake)"),
         ] = None,
         campaign: Annotated[
-            str | None, typer.Option(help="Campaign id (default: the lake's only one)")
+            str | None,
+            typer.Option(
+                help="The campaign: its id, or its folder (the id from its campaign.yaml); "
+                "default: the lake's only one (dvc.yaml passes params.yaml ingest.campaign)"
+            ),
         ] = None,
         targets: Annotated[
             list[str] | None, typer.Option("--target", help="Fx, Fy or Fz (repeatable)")

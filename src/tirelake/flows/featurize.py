@@ -59,6 +59,7 @@ from tirelake.lake import store
 from tirelake.lake.location import Lake, is_remote, lake_exists, resolve_lake, source, storage_options
 from tirelake.lake.scan import read_campaign, scan_raw, scan_table
 from tirelake.lake.schemas import INGESTED, PART_FILE, UNLABELLED
+from tirelake.rig.campaign import named_campaign
 from tirelake.rig.test_plan import Setpoints
 
 FLAGS_KEY = "build-features-flags"
@@ -474,16 +475,15 @@ def remove_dead_temp_files(lake: Lake, campaign: str) -> int:
 
 
 def resolve_defaults(
-    lake: str | Path | None, params: dict[str, Any] | None = None
+    lake: str | Path | None, params: dict[str, Any] | None = None, *, flows: bool = False
 ) -> tuple[Lake, FeatureParams]:
-    """Lake (a folder or s3://…) and knobs from the arguments, else params.yaml (``featurize``, then
-    ``ingest.lake``)."""
+    """Lake (a folder or s3://…) and knobs from the arguments, else params.yaml: ``featurize.lake``
+    (the CLI's and DVC's), or with ``flows`` the Prefect flows' ``flows.lake``."""
     root = project_root()
     loaded = params if params is not None else load_params(root)
     section = dict(loaded.get("featurize", {}) or {})
-    lake_dir = resolve_lake(
-        lake or section.pop("lake", None) or loaded.get("ingest", {}).get("lake", "data/lake"), root
-    )
+    default = loaded["flows"]["lake"] if flows else section.get("lake") or loaded["ingest"]["lake"]
+    lake_dir = resolve_lake(lake or default, root)
     section.pop("lake", None)
     feature_params = FeatureParams.from_mapping(section)
     if not lake_exists(lake_dir):
@@ -542,12 +542,13 @@ def featurize_run_task(lake: Lake, job: RunJob, params: FeatureParams) -> RunRes
     log_prints=False,
 )
 def build_features(lake: str | None = None, campaign: str | None = None) -> dict[str, Any]:
-    """Featurize ``campaign`` (default: every campaign in the lake) of ``lake`` (default: params.yaml)."""
+    """Featurize ``campaign`` (an id or a campaign folder; default: every campaign in the lake) of
+    ``lake`` (default: params.yaml ``flows.lake``)."""
     logger = get_run_logger()
-    lake_dir, params = resolve_defaults(lake)
+    lake_dir, params = resolve_defaults(lake, flows=True)
     register_revolutions(params.n_points)
     installation.register()
-    campaigns = [campaign] if campaign else lake_campaigns(lake_dir)
+    campaigns = [named_campaign(campaign, project_root())] if campaign else lake_campaigns(lake_dir)
     if not campaigns:
         raise BadInputError(f"the lake {lake_dir} holds no campaign: run the ingest first")
     summaries = []

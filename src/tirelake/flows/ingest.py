@@ -42,12 +42,14 @@ def ingest_run_task(job: RunJob, session: IngestSession) -> RunOutcome:
     log_prints=False,
 )
 def ingest_campaign_flow(campaign: str | None = None, lake: str | None = None) -> dict[str, Any]:
-    """Ingest ``campaign`` (a folder) into ``lake``; both default to params.yaml's ``ingest`` section."""
+    """Ingest ``campaign`` (a folder; default params.yaml ``ingest.campaign``) into ``lake`` (default
+    ``flows.lake``, the flows' own lake: never the one DVC versions unless named)."""
     logger = get_run_logger()
     root = project_root()
-    section = load_params(root).get("ingest", {})
-    campaign_dir = resolve(campaign or section.get("campaign", "data/campaigns/demo"), root)
-    lake_dir = resolve_lake(lake or section.get("lake", "data/lake"), root)
+    params = load_params(root)
+    section = params["ingest"]
+    campaign_dir = resolve(campaign or section["campaign"], root)
+    lake_dir = resolve_lake(lake or params["flows"]["lake"], root)
     session = open_session(campaign_dir, lake_dir, IngestParams.from_mapping(section))
     outcomes: list[RunOutcome] = []
     try:

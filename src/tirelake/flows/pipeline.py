@@ -126,6 +126,7 @@ class PipelineInputs:
     methods: list[str]
     runner: RunnerChoice
     report_out: Path
+    models: Path  # the training outputs: <flows.models>/<campaign id>/<force>-<method>/
 
 
 def parse_task_runner(value: str | None) -> RunnerChoice:
@@ -190,7 +191,8 @@ def check_inputs(
     train = _train_params(params)
     campaign_dir = _local_path(str(campaign or ingest.get("campaign", "data/campaigns/demo")), "campaign")
     spec, _ = open_campaign(campaign_dir)  # the ingest's own messages: missing folder, no campaign.yaml…
-    lake_dir = resolve_lake(str(lake or ingest.get("lake", "data/lake")))
+    area = params["flows"]  # the flows' own lake, models and reports: never what DVC versions
+    lake_dir = resolve_lake(str(lake or area["lake"]))
     if isinstance(lake_dir, Path):
         if lake_dir.exists() and not lake_dir.is_dir():
             raise BadInputError(f"the lake {lake_dir} is a file, not a folder: pass -p lake=<folder>")
@@ -203,10 +205,11 @@ def check_inputs(
     out = (
         _local_path(report_out, "report folder")
         if report_out
-        else resolve(params.get("report", {}).get("out", "reports")) / "pipeline" / spec.campaign_id
+        else resolve(area["reports"]) / spec.campaign_id
     )
+    models = resolve(area["models"]) / spec.campaign_id
     return PipelineInputs(
-        campaign_dir.resolve(), spec.campaign_id, lake_dir, force_names, method_names, runner, out
+        campaign_dir.resolve(), spec.campaign_id, lake_dir, force_names, method_names, runner, out, models
     )
 
 
@@ -346,12 +349,14 @@ def train_stage(
     campaign: str,
     forces: list[str],
     methods: list[str],
+    models: str,
     fan_out: bool = False,
     pipeline_run: str = "",
     progress_id: str | None = None,
     progress_span: tuple[float, float] = (0.0, 100.0),
 ) -> dict[str, Any]:
-    """Train ``forces`` × ``methods`` on the campaign's revolutions; with ``fan_out``, each fit is a task
+    """Train ``forces`` × ``methods`` on the campaign's revolutions into ``models``
+    (``<force>-<method>/`` folders); with ``fan_out``, each fit is a task
     submitted to this flow's runner (a Dask cluster), otherwise they run one after another here."""
     from prefect.artifacts import create_table_artifact
     from prefect.runtime import flow_run
@@ -384,7 +389,14 @@ def train_stage(
             for force, method in pairs:
                 futures.append(
                     train_task.with_options(task_run_name=f"train-{force}-{method}").submit(
-                        str(lake_dir), force, method, campaign, parent, workers=1, watched_run=pipeline_run
+                        str(lake_dir),
+                        force,
+                        method,
+                        campaign,
+                        parent,
+                        workers=1,
+                        watched_run=pipeline_run,
+                        out=models,
                     )
                 )
             pair_of = {future.task_run_id: pair for future, pair in zip(futures, pairs, strict=True)}
@@ -401,7 +413,7 @@ def train_stage(
         else:
             for force, method in pairs:
                 done[(force, method)] = train_task.with_options(task_run_name=f"train-{force}-{method}")(
-                    str(lake_dir), force, method, campaign, parent, watched_run=pipeline_run
+                    str(lake_dir), force, method, campaign, parent, watched_run=pipeline_run, out=models
                 )
                 progress.at(len(done) / len(pairs))
     except BaseException:
@@ -454,9 +466,10 @@ def tire_force_pipeline(
     report_out: str | None = None,
 ) -> dict[str, Any]:
     """Ingest ``campaign`` (a folder; default params.yaml ``ingest.campaign``) into ``lake`` (default
-    ``ingest.lake``), featurize it, train ``forces`` × ``methods`` (default ``train.forces`` /
-    ``train.methods``) into MLflow, and write the NRMS report into ``report_out`` (default
-    ``<report.out>/pipeline/<campaign id>``). ``task_runner``: see the module's docstring."""
+    ``flows.lake``: the flows' own lake, not the one DVC versions), featurize it, train ``forces`` ×
+    ``methods`` (default ``train.forces`` / ``train.methods``) into MLflow and
+    ``<flows.models>/<campaign id>/``, and write the NRMS report into ``report_out`` (default
+    ``<flows.reports>/<campaign id>``). ``task_runner``: see the module's docstring."""
     from prefect.artifacts import create_link_artifact, create_progress_artifact, create_table_artifact
     from prefect.runtime import flow_run
     from prefect.states import Failed
@@ -512,6 +525,7 @@ def tire_force_pipeline(
                 inputs.campaign_id,
                 inputs.forces,
                 inputs.methods,
+                str(inputs.models),
                 fan_out=runner is not None,
                 pipeline_run=str(flow_run.get_id() or ""),
                 progress_id=progress_id,
@@ -519,7 +533,11 @@ def tire_force_pipeline(
             )
         overall.at(SPAN_TRAIN[1] / 100)
         report = report_task(
-            out=str(inputs.report_out), lake=str(inputs.lake), forces=inputs.forces, methods=inputs.methods
+            models=str(inputs.models),
+            out=str(inputs.report_out),
+            lake=str(inputs.lake),
+            forces=inputs.forces,
+            methods=inputs.methods,
         )
     except BadInputError as exc:
         logger.error("%s: %s", PIPELINE, exc)
@@ -546,6 +564,7 @@ def tire_force_pipeline(
             {k: c[k] for k in ("campaign", "actions", "revolutions", "usable")} for c in features["campaigns"]
         ],
         "training": training,
+        "models": str(inputs.models),
         "report": {k: report[k] for k in ("table", "metrics")},
         "nrms_key": NRMS_KEY,
     }

@@ -29,17 +29,20 @@ NRMS_KEY = "nrms-table"
 
 
 def report_defaults(params: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What ``build_report`` is called with when nothing is passed: params.yaml's sections."""
+    """What ``build_report`` is called with when nothing is passed: the flows' own area of
+    params.yaml (``flows``: never the models and reports DVC versions) and the report's knobs.
+    ``out`` is the folder of the campaigns' reports: each is written to ``<out>/<campaign id>/``."""
     from tirelake.features.params import FeatureParams
 
     params = params if params is not None else load_params()
-    train = params.get("train", {})
-    report = params.get("report", {})
+    train = params["train"]
+    report = params["report"]
+    area = params["flows"]
     feat = {k: v for k, v in (params.get("featurize", {}) or {}).items() if k != "lake"}
     return {
-        "models": resolve(train.get("out", "data/models")),
-        "out": resolve(report.get("out", "reports")),
-        "lake": resolve_lake(train.get("lake", "data/lake")),
+        "models": resolve(area["models"]),
+        "out": resolve(area["reports"]),
+        "lake": resolve_lake(area["lake"]),
         "champion_protocol": train.get("champion_protocol", "grouped"),
         "n_points": FeatureParams.from_mapping(feat).n_points,
         "figure_method": report.get("figure_method", "nn"),
@@ -84,6 +87,38 @@ def wanted_pairs(
     return pairs
 
 
+def campaign_models(campaign: str | None, params: dict[str, Any] | None = None) -> Path:
+    """The flows' training outputs of ``campaign`` (an id or a campaign folder), or of the only
+    campaign they hold: ``<flows.models>/<campaign id>/``."""
+    from tirelake.config import project_root
+    from tirelake.rig.campaign import named_campaign
+
+    params = params if params is not None else load_params()
+    root = resolve(params["flows"]["models"])
+    if campaign:
+        return root / named_campaign(campaign, project_root())
+    found = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    if len(found) != 1:
+        raise BadInputError(
+            f"{root}: the flows' training outputs hold {', '.join(found) or 'no campaign yet'}; "
+            "name one with -p campaign=… (or -p models=…)"
+        )
+    return root / found[0]
+
+
+def _campaign_of(models: Path) -> str:
+    """The one campaign the training outputs in ``models`` are of (``build_report`` refuses a mix)."""
+    from tirelake.report.table import load_rows
+
+    campaigns = sorted({str(r.metrics["campaign"]) for r in load_rows(models)})
+    if len(campaigns) != 1:
+        raise BadInputError(
+            f"{models}: training outputs of {', '.join(campaigns) or 'no campaign'}; "
+            "report one campaign at a time (-p models=…)"
+        )
+    return campaigns[0]
+
+
 @task(name="build-report", cache_policy=NO_CACHE)
 def report_task(
     models: str | None = None,
@@ -100,12 +135,12 @@ def report_task(
     logger = get_run_logger()
     defaults = report_defaults()
     models_dir = resolve(models) if models else defaults["models"]
-    out_dir = resolve(out) if out else defaults["out"]
     lake_dir = resolve_lake(lake) if lake else defaults["lake"]
     with tempfile.TemporaryDirectory(prefix="tirelake-report-") as scratch:
         source = models_dir
         if forces or methods:
             source = select_models(models_dir, wanted_pairs(models_dir, forces, methods), Path(scratch) / "m")
+        out_dir = resolve(out) if out else defaults["out"] / _campaign_of(source)
         report = build_report(
             source,
             out_dir,
@@ -146,10 +181,13 @@ def report_flow(
     lake: str | None = None,
     forces: list[str] | None = None,
     methods: list[str] | None = None,
+    campaign: str | None = None,
 ) -> dict[str, Any]:
-    """Report the training outputs in ``models`` (default params.yaml ``train.out``) into ``out``
-    (default ``report.out``); ``forces`` / ``methods`` restrict it to those (force, method) pairs."""
-    return report_task(models, out, lake, forces, methods)
+    """Report the training outputs in ``models`` (default ``<flows.models>/<campaign>``, the
+    campaign's outputs of the train-models flow and the pipeline; ``campaign`` may be left out when
+    they hold one) into ``out`` (default ``<flows.reports>/<campaign id>``); ``forces`` /
+    ``methods`` restrict it to those (force, method) pairs."""
+    return report_task(models or str(campaign_models(campaign)), out, lake, forces, methods)
 
 
 if __name__ == "__main__":
@@ -159,4 +197,12 @@ if __name__ == "__main__":
     report_flow()
 
 
-__all__ = ["NRMS_KEY", "report_defaults", "report_flow", "report_task", "select_models", "wanted_pairs"]
+__all__ = [
+    "NRMS_KEY",
+    "campaign_models",
+    "report_defaults",
+    "report_flow",
+    "report_task",
+    "select_models",
+    "wanted_pairs",
+]

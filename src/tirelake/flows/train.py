@@ -16,7 +16,7 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
 from tirelake import tracking
-from tirelake.config import load_params
+from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
 from tirelake.flows.training import _train_params, _window_points, revolutions_for, train_force_method
 from tirelake.lake.location import as_lake, resolve_lake
@@ -34,8 +34,10 @@ def train_task(
     parent_run_id: str,
     workers: int | None = None,
     watched_run: str = "",
+    out: str | None = None,
 ) -> dict[str, Any]:
-    """One (force, method); its progress logged every 10 s to this task's run and, given
+    """One (force, method), its outputs into ``out`` (default ``<flows.models>/<campaign>``: the flows'
+    own folder, not the one DVC versions); its progress logged every 10 s to this task's run and, given
     ``watched_run`` (a flow run id), to that run too: ``prefect deployment run … --watch`` shows
     the logs of the run it started only, not of its subflows (Prefect's FlowRunSubscriber)."""
     from uuid import UUID
@@ -46,8 +48,10 @@ def train_task(
     loggers = [get_run_logger()]
     if watched_run:
         loggers.append(flow_run_logger(flow_run_id=UUID(watched_run)))
-    train = _train_params(load_params())
+    params = load_params()
+    train = _train_params(params)
     count = default_workers(train.get("workers", 0) if workers is None else workers)
+    out_root = resolve(out) if out else resolve(params["flows"]["models"]) / campaign
 
     def log(progress: FitProgress) -> None:
         for logger in loggers:
@@ -56,7 +60,14 @@ def train_task(
     report = every(10.0, log)
     with FitPool(count, report) as pool:
         result = train_force_method(
-            as_lake(lake), force, method, campaign=campaign, parent_run_id=parent_run_id, pool=pool
+            as_lake(lake),
+            force,
+            method,
+            campaign=campaign,
+            out_root=out_root,
+            params=params,
+            parent_run_id=parent_run_id,
+            pool=pool,
         )
     return {
         "force": force,
@@ -89,13 +100,15 @@ def train_models(
     forces: list[str] | None = None,
     methods: list[str] | None = None,
 ) -> list[dict[str, Any]]:
-    """Train every (force, method) of params.yaml's `train` section under every protocol, in MLflow."""
+    """Train every (force, method) of params.yaml's `train` section under every protocol, in MLflow,
+    from ``lake`` (default ``flows.lake``) into ``<flows.models>/<campaign id>/`` (the flows' own
+    area: never the lake and models DVC versions)."""
     from prefect.artifacts import create_progress_artifact, create_table_artifact, update_progress_artifact
     from prefect.runtime import flow_run
 
     params = load_params()
     train = _train_params(params)
-    lake_dir = resolve_lake(lake or train.get("lake", "data/lake"))
+    lake_dir = resolve_lake(lake or params["flows"]["lake"])
     forces = list(forces or train.get("forces") or FORCES)
     methods = list(methods or train.get("methods") or ["nn", "rf", "rnn"])
     bad = [m for m in methods if m not in METHODS]

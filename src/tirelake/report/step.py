@@ -59,12 +59,20 @@ def build_report(
     n_points: int = 71,
     figure_method: str = "nn",
     calibration_effect_json: Path | None = None,
+    campaign: str | None = None,
 ) -> Report:
-    """The report of ``models_dir``'s training outputs; with the lake, the conditions and the
-    sensor's installations; with ``calibration_effect_json`` (``tirelake calibration-effect``),
-    the corrected-vs-uncorrected table."""
+    """The report of ``models_dir``'s training outputs (of ``campaign`` only, when given); with the
+    lake, the conditions and the sensor's installations; with ``calibration_effect_json``
+    (``tirelake calibration-effect``), the corrected-vs-uncorrected table."""
     rows = load_rows(models_dir)
     campaigns = sorted({str(r.metrics["campaign"]) for r in rows})
+    if campaign is not None:
+        if campaign not in campaigns:
+            raise BadInputError(
+                f"{models_dir}: no training output of campaign {campaign!r} "
+                f"(there are: {', '.join(campaigns) or 'none'}); train it first"
+            )
+        rows, campaigns = [r for r in rows if str(r.metrics["campaign"]) == campaign], [campaign]
     if len(campaigns) != 1:
         raise BadInputError(
             f"{models_dir}: training outputs of several campaigns ({', '.join(campaigns)}); "

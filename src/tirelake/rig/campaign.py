@@ -172,6 +172,21 @@ def read_campaign_yaml(path: str | Path) -> CampaignSpec:
     return parse_campaign_document(doc, path)
 
 
+def named_campaign(choice: str, root: Path | None = None) -> str:
+    """The campaign id that ``choice`` names: a campaign id as it is, or a campaign folder (absolute,
+    or relative to the working directory or ``root``), whose id is its own ``campaign.yaml``'s.
+
+    Why a folder too: the DVC pipeline names its campaign by the folder it ingests
+    (params.yaml ``ingest.campaign``), so every stage trains exactly the campaign it ingested, read
+    from the campaign's metadata, however many others the lake holds. A folder without a
+    campaign.yaml is an error that names it, not an id nobody has.
+    """
+    for folder in (Path(choice), *((root / choice,) if root is not None else ())):
+        if folder.is_dir():
+            return read_campaign_yaml(folder / "campaign.yaml").campaign_id
+    return choice
+
+
 def write_campaign_yaml(spec: CampaignSpec, path: str | Path) -> None:
     """Write ``campaign.yaml`` in the key order of the contract's example."""
     order = ["format", "campaign_id", "tire", "rig", "sensor", "daq", "flattrac"]
