@@ -17,6 +17,7 @@ from tirelake.models.rnn import (
     _kernel_order,
     _NumbaTraining,
     dedupe_revolutions,
+    input_subspace,
 )
 from tirelake.models.synthetic import SyntheticLayout, synthetic_revolutions
 
@@ -185,3 +186,39 @@ def test_lstm_needs_the_torch_engine_which_still_works(fz_rnn):
         est = _fit(ds, tr, va, cell=cell, engine="torch", max_epochs=30)
         baseline = nrms(ds.y[te], np.full(te.size, ds.y[tr].mean()))
         assert nrms(ds.y[te], est.predict(ds.X[te])) < 0.5 * baseline, cell
+
+
+def test_the_input_subspace_holds_all_but_tol_of_the_windows_energy():
+    rng = np.random.default_rng(5)
+    basis = np.linalg.qr(rng.standard_normal((40, 6)))[0]  # windows in a 6-dimensional subspace
+    windows = (rng.standard_normal((500, 6)) @ basis.T).astype(np.float32)
+    found = input_subspace(windows, 1e-6)
+    assert found is not None and found.shape == (40, 6) and found.dtype == np.float32
+    np.testing.assert_allclose(found.T @ found, np.eye(6), atol=1e-5)  # orthonormal
+    np.testing.assert_allclose(windows @ found @ found.T, windows, atol=1e-4)  # nothing lost
+    noisy = windows + 1e-2 * rng.standard_normal(windows.shape).astype(np.float32)
+    kept = input_subspace(noisy, 1e-6)
+    assert kept is None or kept.shape[1] > 6  # the noise carries more than 1e-6 of the energy
+    assert input_subspace(noisy, 1e-3).shape[1] == 6
+    assert input_subspace(windows, None) is None and input_subspace(windows[:10], 1e-6) is None
+
+
+def test_a_fit_in_the_subspace_is_a_plain_gru_over_every_input(fz_rnn):
+    """W_ih is learnt in the windows' subspace and saved as a projection of every input: its rows
+    lie in the subspace, the rebuilt torch GRU predicts, and the recorded best validation MSE is
+    that of the saved model's predictions."""
+    ds, tr, va, te = fz_rnn
+    est = _fit(ds, tr, va)
+    full = _fit(ds, tr, va, subspace_tol=None)
+    w = est.state_["rnn.weight_ih_l0"]
+    assert w.shape == full.state_["rnn.weight_ih_l0"].shape == (30, ds.X.shape[-1])
+    scaled = est.scaler_.transform_x(ds.X[tr]).reshape(-1, ds.X.shape[-1])
+    basis = input_subspace(dedupe_revolutions(scaled.reshape(len(tr), -1, ds.X.shape[-1]))[0], 1e-6)
+    assert basis is not None and basis.shape[1] < ds.X.shape[-1]
+    np.testing.assert_allclose(w @ basis @ basis.T, w, atol=1e-5)
+    assert not np.allclose(full.state_["rnn.weight_ih_l0"] @ basis @ basis.T, full.state_["rnn.weight_ih_l0"])
+    predicted = est.scaler_.transform_y(est.predict(ds.X[va]))
+    best = est.history_["val_mse_scaled"][est.best_epoch_]
+    np.testing.assert_allclose(np.mean((predicted - est.scaler_.transform_y(ds.y[va])) ** 2), best, rtol=1e-4)
+    baseline = nrms(ds.y[te], np.full(te.size, ds.y[tr].mean()))
+    assert nrms(ds.y[te], est.predict(ds.X[te])) < 0.25 * baseline

@@ -122,6 +122,7 @@ class RecurrentRegressor(ForceEstimator):
         plateau_fraction: float | None = 0.5,
         plateau_retries: int = 2,
         engine: str = "numba",
+        subspace_tol: float | None = 1e-6,
     ):
         self.cell = cell
         self.hidden = hidden
@@ -138,6 +139,7 @@ class RecurrentRegressor(ForceEstimator):
         self.plateau_fraction = plateau_fraction
         self.plateau_retries = plateau_retries
         self.engine = engine
+        self.subspace_tol = subspace_tol
 
     @classmethod
     def from_preset(cls, preset: str = "default", **overrides: Any) -> RecurrentRegressor:
@@ -337,6 +339,28 @@ def dedupe_revolutions(X: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.nda
     return rows, np.arange(n * steps, dtype=np.int64).reshape(n, steps)
 
 
+def input_subspace(U: np.ndarray, tol: float | None) -> np.ndarray | None:
+    """An orthonormal basis (F, k) of the subspace holding all but ``tol`` of the energy (sum of
+    squares) of the distinct revolutions ``U`` (n_u, F); None when it is the whole space.
+
+    Why: the input projection W_ih·x is most of a batch's cost (three products over the batch's
+    ~900 distinct revolutions of 142–213 window samples each), and the windows are smooth (a
+    400 Hz low-pass at 0.5° steps): on the demo campaign all but 1e-6 of their energy lies in
+    32 (Fx, Fz: 142 samples) and 51 (Fy: 213) directions. Learning W_ih as W'·basisᵀ there costs
+    a quarter of the products; the model is still a GRU over every sample, W_ih = W'·basisᵀ.
+    """
+    if tol is None or tol <= 0 or U.shape[0] < U.shape[1]:
+        return None
+    gram = U.astype(np.float64).T @ U.astype(np.float64)
+    values, vectors = np.linalg.eigh(gram)  # ascending
+    values, vectors = values[::-1].clip(min=0.0), vectors[:, ::-1]
+    energy = np.cumsum(values) / max(float(values.sum()), np.finfo(float).tiny)
+    k = int(np.searchsorted(energy, 1.0 - float(tol))) + 1
+    if k >= U.shape[1]:
+        return None
+    return np.ascontiguousarray(vectors[:, :k], dtype=np.float32)
+
+
 def _kernel_order(w: list[np.ndarray]) -> tuple[np.ndarray, ...]:
     """The weights after W_ih in the kernels' order: b_ih, W_hh, b_hh, W_d, b_d, w_o, b_o."""
     return (w[2], w[1], *w[3:])
@@ -359,7 +383,12 @@ class _NumbaTraining:
         self.U_val, self.index_val = dedupe_revolutions(X_val)
         self.y = np.ascontiguousarray(y, dtype=np.float32)
         self.y_val = np.asarray(y_val, dtype=np.float64)
-        features, steps = X.shape[-1], X.shape[1]
+        self.inputs, steps = X.shape[-1], X.shape[1]
+        self.basis = input_subspace(self.U, est.subspace_tol)
+        if self.basis is not None:  # the windows in the basis of the subspace they span
+            self.U = np.ascontiguousarray(self.U @ self.basis)
+            self.U_val = np.ascontiguousarray(self.U_val @ self.basis)
+        features = self.U.shape[1]
         hidden, dense = int(est.hidden), int(est.dense)
         h3 = 3 * hidden
         self.layout = [  # torch's state_dict names, shapes and default uniform bounds, in order
@@ -392,11 +421,15 @@ class _NumbaTraining:
         return out
 
     def _init(self, rng: np.random.Generator) -> np.ndarray:
-        """torch's defaults: GRU and Linear weights and biases uniform in ±1/sqrt(fan_in or hidden)."""
-        parts = [
-            rng.uniform(-1.0 / np.sqrt(bound), 1.0 / np.sqrt(bound), shape).astype(np.float32).ravel()
-            for _, shape, bound in self.layout
-        ]
+        """torch's defaults: GRU and Linear weights and biases uniform in ±1/sqrt(fan_in or hidden);
+        W_ih drawn over every input, then taken into the subspace (W_ih·basis) when there is one."""
+        parts = []
+        for i, (_, shape, bound) in enumerate(self.layout):
+            drawn = (shape[0], self.inputs) if i == 0 else shape
+            part = rng.uniform(-1.0 / np.sqrt(bound), 1.0 / np.sqrt(bound), drawn).astype(np.float32)
+            if i == 0 and self.basis is not None:
+                part = part @ self.basis
+            parts.append(part.ravel())
         return np.concatenate(parts)
 
     def _order(self, rng: np.random.Generator) -> np.ndarray:
@@ -454,4 +487,6 @@ class _NumbaTraining:
             if epochs.out_of_time():
                 break
         state = {name: a.copy() for (name, _, _), a in zip(self.layout, self._views(best), strict=True)}
+        if self.basis is not None:  # back to a projection of every input: the model is a plain GRU
+            state["rnn.weight_ih_l0"] = np.ascontiguousarray(state["rnn.weight_ih_l0"] @ self.basis.T)
         return epochs.finish(est, state, epoch + 1, learning_rate)
