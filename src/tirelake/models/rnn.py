@@ -38,9 +38,13 @@ faster because one kernel call per batch replaces the hundreds of small autograd
 (≈ 4 ms of fixed cost per batch in torch), and the input projections W_ih·x are two one-thread
 BLAS products per batch over the batch's distinct revolutions (the fit deduplicates them once:
 consecutive sequences of a run share 9 of their 10), and once per epoch over the validation
-set's. Batches are single shuffled samples, as torch's: batches of chunks of consecutive samples
-would share more projections, but neighbouring samples are near-copies and such batches cost
-accuracy (docs/models.md, "Two engines"). Weights start from torch's default distributions drawn from
+set's. W_ih is learnt in the subspace the training windows span (``subspace_tol``: all but 1e-6
+of their energy, 32–51 of 142–213 directions on the demo campaign; ``input_subspace``) and saved
+as a projection of every input: a quarter of the products, and lower NRMS (docs/models.md, "Two
+engines"). The torch engine trains W_ih over the whole input space. Batches are single shuffled
+samples, as torch's: batches of chunks of consecutive samples would share more projections, but
+neighbouring samples are near-copies and such batches cost accuracy (docs/models.md, "Two
+engines"). Weights start from torch's default distributions drawn from
 ``np.random.default_rng(random_state)``; nothing process-wide is set (no global seed, no thread
 count), and the kernels release the GIL, so fits in a thread pool run in parallel and each gives
 what it gives alone. The weights are stored under torch's names either way.
@@ -65,7 +69,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "batch_size": 50,
         "max_epochs": 10000,
         "patience": None,
-        "plateau_fraction": None,  # the paper's configuration as written: one run, no restarts
+        "plateau_fraction": None,  # the paper's configuration as written: one run, no restarts,
+        "subspace_tol": None,  # and W_ih over the whole input space
     },
     "default": {
         "optimizer": "adam",
