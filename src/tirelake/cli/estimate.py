@@ -40,9 +40,11 @@ EXPORT_HELP = (
 )
 
 ModelUriOption = Annotated[
-    str,
+    str | None,
     typer.Option(
-        "--model-uri", help="Model URI template; {force} becomes fx, fy, fz (e.g. models:/tire-{force}/3)."
+        "--model-uri",
+        help="Model URI template; {force} becomes fx, fy, fz (e.g. models:/tire-{force}/3). "
+        "Default: the registered champions, models:/tire-{force}@champion.",
     ),
 ]
 ForceUriOptions = Annotated[
@@ -78,15 +80,21 @@ def _run_estimate(progress, name: str, run):
         return run(lambda done, total: progress.update(job, completed=done / max(total, 1)))
 
 
-def register(app: typer.Typer) -> None:
+def _model_uri(given: str | None) -> str:
+    """The URI template given, or the registered champions' (imported here: the online package
+    costs seconds to import, which every other command would pay at start-up)."""
     from tirelake.online.models import DEFAULT_MODEL_URI
 
+    return given or DEFAULT_MODEL_URI
+
+
+def register(app: typer.Typer) -> None:
     @app.command("estimate", help=ESTIMATE_HELP)
     def estimate_command(
         tdms: Annotated[Path, typer.Argument(help="The run's DAQ recording (.tdms).")],
         dat: Annotated[Path | None, typer.Option("--dat", help="Its Flat-Trac export, for NRMS.")] = None,
         out: Annotated[Path | None, typer.Option("--out", help="FILE.parquet or FILE.csv.")] = None,
-        model_uri: ModelUriOption = DEFAULT_MODEL_URI,
+        model_uri: ModelUriOption = None,
         model: ForceUriOptions = None,
         forces: ForcesOption = None,
         campaign_yaml: Annotated[
@@ -128,7 +136,7 @@ def register(app: typer.Typer) -> None:
                     dat=dat,
                     out=out,
                     campaign_yaml=campaign_yaml,
-                    model_uri=model_uri,
+                    model_uri=_model_uri(model_uri),
                     model_uris=_force_uris(model),
                     forces=chosen,
                     chunk_samples=chunk,
@@ -172,7 +180,7 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option("--out", help="Folder for <force>/model.onnx.")] = Path(
             "reports/onnx"
         ),
-        model_uri: ModelUriOption = DEFAULT_MODEL_URI,
+        model_uri: ModelUriOption = None,
         model: ForceUriOptions = None,
         forces: ForcesOption = None,
         log: Annotated[bool, typer.Option("--log/--no-log", help="Log to the models' MLflow runs.")] = True,
@@ -186,7 +194,7 @@ def register(app: typer.Typer) -> None:
 
         try:
             n_points = feature_params().n_points
-            models = load_models(model_uri, tuple(forces or FORCES), _force_uris(model), n_points)
+            models = load_models(_model_uri(model_uri), tuple(forces or FORCES), _force_uris(model), n_points)
             results = export_models(models, resolve(out), log=log)
         except TirelakeError as exc:
             fail(str(exc), exc.exit_code)
