@@ -17,9 +17,13 @@ for _key, _value in {
 os.environ["PREFECT_HOME"] = tempfile.mkdtemp(prefix="tirelake-prefect-")
 os.environ.pop("PREFECT_API_URL", None)
 
+from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
+import yaml  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="session")
@@ -58,6 +62,25 @@ def smoke_lake(smoke_campaign, tmp_path_factory: pytest.TempPathFactory) -> Path
         lake, smoke_campaign.campaign.campaign_id, FeatureParams.from_mapping(DEFAULTS["featurize"])
     )
     return lake
+
+
+def _write_project(root: Path, forces: Sequence[str], methods: Sequence[str]) -> Path:
+    from tirelake.config import load_params
+
+    params = load_params(REPO)
+    train = params["train"]
+    train.update(forces=list(forces), methods=list(methods), n_splits=3)
+    train["nn"] = {**(train.get("nn") or {}), "max_epochs": 150}
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False), encoding="utf-8")
+    return root
+
+
+@pytest.fixture(scope="session")
+def cheap_project() -> Callable[[Path, Sequence[str], Sequence[str]], Path]:
+    """``cheap_project(root, forces, methods)``: a project folder whose params.yaml is the
+    repository's with only those forces and methods, 3 folds and a short NN budget."""
+    return _write_project
 
 
 _SESSION_REGISTRY_URI = os.environ.get("MLFLOW_REGISTRY_URI")

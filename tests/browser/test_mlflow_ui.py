@@ -2,124 +2,27 @@
 a run shows its plots, the registry shows the champion alias.
 
 The UI (``mlflow server``, started by tirelake.services on a free port) reads a temporary store the
-training step wrote for the smoke campaign. Chromium (the first of chromium, chromium-browser,
-google-chrome on PATH, or ``$TIRELAKE_CHROMIUM``) is driven from its command line: ``--dump-dom``
-for what the React app rendered, ``--screenshot`` for a person. Without a Chromium the tests are
-skipped, saying so. The screenshots (and the DOMs) are kept in ``reports/test-artifacts/browser/``
-(ignored by git; or ``$TIRELAKE_TEST_ARTIFACTS/browser/``) for CI to upload.
+training step wrote for the smoke campaign. Chromium is driven from its command line (headless.py:
+``--dump-dom`` for what the React app rendered, ``--screenshot`` for a person); without a Chromium
+the tests are skipped, saying so. The screenshots (and the DOMs) are kept in
+``reports/test-artifacts/browser/mlflow-*`` (ignored by git; or ``$TIRELAKE_TEST_ARTIFACTS/browser/``)
+for CI to upload.
 """
 
 from __future__ import annotations
 
-import contextlib
-import html
-import os
 import re
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
-import psutil
 import pytest
 import yaml
 
 from tirelake import services
 
-REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = Path(os.environ.get("TIRELAKE_TEST_ARTIFACTS") or REPO / "reports" / "test-artifacts") / "browser"
+from .headless import ARTIFACTS, REPO, dom, needs_chromium, page
+
 FORCES = ["Fx", "Fy", "Fz"]
-BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
-
-
-def find_chromium() -> Path | None:
-    """``$TIRELAKE_CHROMIUM`` if set, else the first of BROWSERS on PATH (Debian's is /usr/bin/chromium)."""
-    named = os.environ.get("TIRELAKE_CHROMIUM")
-    for candidate in [named] if named else BROWSERS:
-        found = shutil.which(candidate)
-        if found:
-            return Path(found)
-    return None
-
-
-CHROMIUM = find_chromium()
-
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        CHROMIUM is None,
-        reason=(
-            f"no Chromium binary found ({os.environ.get('TIRELAKE_CHROMIUM') or ', '.join(BROWSERS)}"
-            " on PATH): install it (CI does: apt-get install -y chromium) or set TIRELAKE_CHROMIUM"
-        ),
-    ),
-]
-
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--disable-dev-shm-usage",
-    "--hide-scrollbars",
-    "--window-size=1920,1080",
-]
-
-
-def chromium(url: str, name: str, budget_ms: int = 30000) -> str:
-    """Load ``url`` in a fresh headless Chromium; keep ``<name>.png`` and ``<name>.html``; return the text."""
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    png, dom = ARTIFACTS / f"{name}.png", ARTIFACTS / f"{name}.html"
-    with tempfile.TemporaryDirectory(prefix="tirelake-chromium-") as profile:
-        cmd = [
-            str(CHROMIUM),
-            *FLAGS,
-            f"--user-data-dir={profile}",
-            f"--virtual-time-budget={budget_ms}",  # the React app renders before the DOM is dumped
-            f"--screenshot={png}",
-            "--dump-dom",
-            url,
-        ]
-        proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True
-        )
-        try:
-            out, _ = proc.communicate(timeout=180)
-        finally:
-            _reap(proc)
-    dom.write_text(out, encoding="utf-8")
-    text = re.sub(r"<(script|style)[^>]*>.*?</\1>", " ", out, flags=re.S)
-    return re.sub(r"\s+", " ", html.unescape(re.sub(r"<[^>]+>", " ", text)))
-
-
-def _reap(proc: subprocess.Popen) -> None:
-    """Chromium and the helpers it started, by their pids, if anything is left."""
-    try:
-        family = psutil.Process(proc.pid).children(recursive=True)
-    except psutil.NoSuchProcess:
-        family = []
-    if proc.poll() is None:
-        proc.kill()
-    for child in family:
-        with contextlib.suppress(psutil.NoSuchProcess):
-            child.kill()
-    proc.wait(timeout=30)
-
-
-def page(url: str, name: str, expect: list[str]) -> str:
-    """The page's text once every expected string shows in its text or its DOM (two retries, each
-    with more virtual time: the UI fetches its data after it has rendered, slowly on a busy machine)."""
-    text = ""
-    for attempt in range(3):
-        text = chromium(url, name, budget_ms=30000 + 30000 * attempt)
-        dom = (ARTIFACTS / f"{name}.html").read_text(encoding="utf-8")
-        if all(e in text or e in dom for e in expect):
-            break
-    return text
+pytestmark = [pytest.mark.slow, needs_chromium]
 
 
 @pytest.fixture(scope="module")
@@ -199,8 +102,7 @@ def test_a_run_shows_its_plots_and_the_registry_its_champions(ui) -> None:
     run_page = f"{s.mlflow_url}/#/experiments/{experiment_id}/runs/{run.run_id}"
     url = f"{run_page}/artifacts/plots/measured_vs_estimated.png"
     page(url, "mlflow-run-plot", ["Fz-physics", 'alt="plots/measured_vs_estimated.png"'])
-    dom = (ARTIFACTS / "mlflow-run-plot.html").read_text()
-    assert 'alt="plots/measured_vs_estimated.png"' in dom
+    assert 'alt="plots/measured_vs_estimated.png"' in dom("mlflow-run-plot")
     text = page(f"{s.mlflow_url}/#/models", "mlflow-models", ["tire-fx", "tire-fy", "tire-fz", "champion"])
     for name in ("tire-fx", "tire-fy", "tire-fz"):
         assert name in text
