@@ -15,7 +15,6 @@ import pytest
 
 from tirelake import services
 
-REPO = Path(__file__).resolve().parents[2]
 PREFECT = Path(sys.executable).with_name("prefect")
 
 

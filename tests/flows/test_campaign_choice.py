@@ -135,3 +135,23 @@ def test_ingesting_another_campaign_into_the_pipelines_lake_says_what_dvc_will_d
     monkeypatch.setenv("DVC_STAGE", "ingest")  # inside the stage itself: nothing to say
     code, said = _invoke(app, [str(two["other"]), "--quiet"])
     assert code == 0 and "dvc repro" not in said, said
+
+
+def test_the_report_flow_finds_the_flows_training_outputs_of_a_campaign(
+    two: dict[str, Path], tmp_path: Path
+) -> None:
+    """`report/local` without -p models: the flows' outputs of the campaign named (an id or its
+    folder), or of the only one they hold; several and none named is a sentence, not a guess."""
+    from tirelake.config import DEFAULTS
+    from tirelake.errors import BadInputError
+    from tirelake.flows.report import campaign_models
+
+    params = {**DEFAULTS, "flows": {**DEFAULTS["flows"], "models": str(tmp_path / "models")}}
+    with pytest.raises(BadInputError, match="no campaign yet"):
+        campaign_models(None, params)
+    (tmp_path / "models" / OTHER_ID / "Fz-physics").mkdir(parents=True)
+    assert campaign_models(None, params) == tmp_path / "models" / OTHER_ID
+    assert campaign_models(str(two["other"]), params) == tmp_path / "models" / OTHER_ID
+    (tmp_path / "models" / "second").mkdir()
+    with pytest.raises(BadInputError, match=f"hold {OTHER_ID}, second; name one with -p campaign="):
+        campaign_models(None, params)

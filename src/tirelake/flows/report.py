@@ -106,19 +106,6 @@ def campaign_models(campaign: str | None, params: dict[str, Any] | None = None) 
     return root / found[0]
 
 
-def _campaign_of(models: Path) -> str:
-    """The one campaign the training outputs in ``models`` are of (``build_report`` refuses a mix)."""
-    from tirelake.report.table import load_rows
-
-    campaigns = sorted({str(r.metrics["campaign"]) for r in load_rows(models)})
-    if len(campaigns) != 1:
-        raise BadInputError(
-            f"{models}: training outputs of {', '.join(campaigns) or 'no campaign'}; "
-            "report one campaign at a time (-p models=…)"
-        )
-    return campaigns[0]
-
-
 @task(name="build-report", cache_policy=NO_CACHE)
 def report_task(
     models: str | None = None,
@@ -130,7 +117,7 @@ def report_task(
     """Write the report (nrms_table.md, metrics.json, figures/, plots/) and publish the NRMS table."""
     from prefect.artifacts import create_markdown_artifact
 
-    from tirelake.report.step import build_report
+    from tirelake.report.step import build_report, campaign_rows
 
     logger = get_run_logger()
     defaults = report_defaults()
@@ -140,7 +127,7 @@ def report_task(
         source = models_dir
         if forces or methods:
             source = select_models(models_dir, wanted_pairs(models_dir, forces, methods), Path(scratch) / "m")
-        out_dir = resolve(out) if out else defaults["out"] / _campaign_of(source)
+        out_dir = resolve(out) if out else defaults["out"] / campaign_rows(source)[1]
         report = build_report(
             source,
             out_dir,

@@ -19,7 +19,7 @@ import polars as pl
 from tirelake.errors import BadInputError
 from tirelake.lake.location import Lake, S3Lake
 from tirelake.report import calibration_effect, figures, installations
-from tirelake.report.table import champions, load_rows, markdown, metrics_document
+from tirelake.report.table import Row, champions, load_rows, markdown, metrics_document
 
 
 @dataclass
@@ -50,6 +50,26 @@ def _revolutions(lake: Lake | None, campaign: str, n_points: int) -> pl.DataFram
     return scan_table(lake, "revolutions", campaign=campaign, columns=cols).collect()
 
 
+def campaign_rows(models_dir: Path, campaign: str | None = None) -> tuple[list[Row], str]:
+    """The training outputs in ``models_dir`` of ``campaign``, or of the one campaign they are of,
+    and its id: a report is of one campaign (a mix would put two tires in one table)."""
+    rows = load_rows(models_dir)
+    campaigns = sorted({str(r.metrics["campaign"]) for r in rows})
+    if campaign is not None:
+        if campaign not in campaigns:
+            raise BadInputError(
+                f"{models_dir}: no training output of campaign {campaign!r} "
+                f"(there are: {', '.join(campaigns) or 'none'}); train it first"
+            )
+        return [r for r in rows if str(r.metrics["campaign"]) == campaign], campaign
+    if len(campaigns) != 1:
+        raise BadInputError(
+            f"{models_dir}: training outputs of several campaigns ({', '.join(campaigns)}); "
+            "report one campaign at a time"
+        )
+    return rows, campaigns[0]
+
+
 def build_report(
     models_dir: Path,
     out_dir: Path,
@@ -64,20 +84,7 @@ def build_report(
     """The report of ``models_dir``'s training outputs (of ``campaign`` only, when given); with the
     lake, the conditions and the sensor's installations; with ``calibration_effect_json``
     (``tirelake calibration-effect``), the corrected-vs-uncorrected table."""
-    rows = load_rows(models_dir)
-    campaigns = sorted({str(r.metrics["campaign"]) for r in rows})
-    if campaign is not None:
-        if campaign not in campaigns:
-            raise BadInputError(
-                f"{models_dir}: no training output of campaign {campaign!r} "
-                f"(there are: {', '.join(campaigns) or 'none'}); train it first"
-            )
-        rows, campaigns = [r for r in rows if str(r.metrics["campaign"]) == campaign], [campaign]
-    if len(campaigns) != 1:
-        raise BadInputError(
-            f"{models_dir}: training outputs of several campaigns ({', '.join(campaigns)}); "
-            "report one campaign at a time"
-        )
+    rows, chosen = campaign_rows(models_dir, campaign)
     out_dir.mkdir(parents=True, exist_ok=True)
     fig_dir, plot_dir = out_dir / "figures", out_dir / "plots"
     text = markdown(rows, champion_protocol)
@@ -91,7 +98,7 @@ def build_report(
             f"{r['force']}/{r['method']}": {"corrected": r["corrected"], "uncorrected": r["uncorrected"]}
             for r in effect["rows"]
         }
-    mounts = installations.read(lake, campaigns[0])
+    mounts = installations.read(lake, chosen)
     if mounts is not None:
         text += "\n" + installations.markdown(mounts)
         written.append(installations.figure(mounts, fig_dir / "installation.png"))
@@ -101,7 +108,7 @@ def build_report(
     metrics_path = out_dir / "metrics.json"
     metrics_path.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
 
-    revolutions = _revolutions(lake, campaigns[0], n_points)
+    revolutions = _revolutions(lake, chosen, n_points)
     best = champions(rows, champion_protocol)
     folds: dict[tuple[str, str], dict[str, list[float]]] = {}
     paper_preds: dict[str, dict[str, pl.DataFrame]] = {}
