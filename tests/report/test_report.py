@@ -23,11 +23,19 @@ def _write_outputs(
     seconds: float,
     size: int,
     registered: dict | None = None,
+    n_splits: int = 10,
 ) -> None:
     folder = models / f"{force}-{method}"
     folder.mkdir(parents=True)
     protocols = {
-        p: {"nrms_mean": v, "nrms_min": v * 0.8, "nrms_max": v * 1.3, "note": ""} for p, v in nrms.items()
+        p: {
+            "nrms_mean": v,
+            "nrms_min": v * 0.8,
+            "nrms_max": v * 1.3,
+            "note": "",
+            "n_splits_requested": n_splits,
+        }
+        for p, v in nrms.items()
     }
     if force == "Fx":
         protocols["grouped"]["note"] = "only 4 runs for 10 folds: reduced to 4 folds (leave one run out)"
@@ -45,7 +53,7 @@ def _write_outputs(
         metrics["registered"] = registered
     (folder / "metrics.json").write_text(json.dumps(metrics))
     (folder / "folds.json").write_text(
-        json.dumps({"kfold": list(np.linspace(nrms["kfold"] * 0.8, nrms["kfold"] * 1.3, 10))})
+        json.dumps({"kfold": list(np.linspace(nrms["kfold"] * 0.8, nrms["kfold"] * 1.3, n_splits))})
     )
     rng = np.random.default_rng(0)
     n = 40
@@ -101,6 +109,17 @@ def test_table_has_the_papers_shape_and_numbers(models: Path, tmp_path: Path) ->
     assert "★" in next(r for r in rows if r.startswith("| Fy | Random forest"))
     assert "without the mean and the root" in report.markdown
     assert "Fx, runs held out: only 4 runs" in report.markdown
+
+
+def test_the_labels_say_how_many_folds_were_asked_for(tmp_path: Path) -> None:
+    """train.n_splits is a parameter: a 3-fold run must not be labelled as the paper's 10 folds."""
+    root = tmp_path / "models"
+    for force in ("Fy", "Fz"):
+        _write_outputs(root, force, "nn", {"kfold": 1.0, "grouped": 2.0, "lodo": 3.0}, 2.5, 100, n_splits=3)
+    text = build_report(root, tmp_path / "reports").markdown
+    assert "| 3-fold CV NRMS (%) min / mean / max |" in text and "3-fold CV: random folds" in text
+    assert "grouped 3-fold" in text and "| 10-fold CV NRMS" not in text
+    assert "Paper's 10-fold cross-validation of the NN" in text  # the paper's own stays its own
 
 
 def test_metrics_json_is_nested_for_dvc(models: Path, tmp_path: Path) -> None:

@@ -35,7 +35,7 @@ def _save(fig, path: Path) -> Path:
 
 
 def cv_boxplot(folds: dict[tuple[str, str], dict[str, list[float]]], out: Path) -> Path:
-    """Fig. 17: 10-fold CV NRMS per force, one box per method; the paper's NN range marked."""
+    """Fig. 17: k-fold CV NRMS per force (the paper's 10), one box per method; the paper's NN range marked."""
     forces = [f for f in FORCE_ORDER if any(k[0] == f for k in folds)]
     fig, axes = plt.subplots(
         1, len(forces), figsize=(4.2 * len(forces), 4.2), constrained_layout=True, squeeze=False
@@ -50,7 +50,7 @@ def cv_boxplot(folds: dict[tuple[str, str], dict[str, list[float]]], out: Path) 
             lo, mean, hi = CV[force]
             ax.axhspan(lo, hi, color="C1", alpha=0.12, label="paper NN, min-max")
             ax.axhline(mean, color="C1", lw=1, ls="--", label="paper NN, mean")
-        ax.set_title(f"{force}: 10-fold cross-validation")
+        ax.set_title(f"{force}: {max(map(len, data), default=0)}-fold cross-validation")
         ax.set_ylabel("NRMS [%]")
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=7, loc="upper left")

@@ -24,10 +24,11 @@ NRMS_NOTE = (
 )
 PROTOCOL_NOTE = (
     "Test NRMS: the paper's protocol, a random 70/15/15 split of revolutions (neighbouring, nearly "
-    "identical revolutions fall in both train and test). 10-fold CV: random folds of revolutions. "
-    "Runs held out: grouped 10-fold, whole runs held out. Day held out: leave-one-day-out (the sensor "
-    "is re-glued between days). The champion of each force (★) is the best registered model (second "
-    "table) on runs held out, the protocol that says how an estimator does on a run it has never seen."
+    "identical revolutions fall in both train and test). {cv}-fold CV: random folds of revolutions. "
+    "Runs held out: grouped {grouped}-fold, whole runs held out. Day held out: leave-one-day-out (the "
+    "sensor is re-glued between days). The champion of each force (★) is the best registered model "
+    "(second table) on runs held out, the protocol that says how an estimator does on a run it has "
+    "never seen."
 )
 REGISTERED_NOTE = (
     "Registered models: trained on every labelled revolution of the campaign (free rolling's Fy ≈ 0 "
@@ -101,14 +102,22 @@ def _num(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if math.isfinite(value) else "—"
 
 
+def folds_requested(rows: list[Row], protocol: str) -> str:
+    """The folds ``protocol`` was asked for (train.n_splits: "10"), as the table's labels say it;
+    "k" when the rows disagree or do not say."""
+    asked = {r.metrics.get("protocols", {}).get(protocol, {}).get("n_splits_requested") for r in rows}
+    return str(asked.pop()) if len(asked) == 1 and None not in asked else "k"
+
+
 def markdown(rows: list[Row], champion_protocol: str = "grouped") -> str:
     campaigns = sorted({str(r.metrics.get("campaign")) for r in rows})
     best = champions(rows, champion_protocol)
+    k_cv, k_grouped = folds_requested(rows, "kfold"), folds_requested(rows, "grouped")
     lines = [
         f"# Tire-force estimators: NRMS (the paper's Table 2) — campaign {', '.join(campaigns)}",
         "",
         "| Force | Method | Training time (s) / data size | Test NRMS (%) "
-        "| 10-fold CV NRMS (%) min / mean / max | Runs held out NRMS (%) | Day held out NRMS (%) "
+        f"| {k_cv}-fold CV NRMS (%) min / mean / max | Runs held out NRMS (%) | Day held out NRMS (%) "
         "| Test RMSE (N) | Paper: time (s) / size | Paper: NRMS (%) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -139,11 +148,16 @@ def markdown(rows: list[Row], champion_protocol: str = "grouped") -> str:
     lines += [
         "",
         f"* {NRMS_NOTE}",
-        f"* {PROTOCOL_NOTE}",
+        f"* {PROTOCOL_NOTE.format(cv=k_cv, grouped=k_grouped)}",
         "* Training time: the paper split's fit on this machine (2 cores); the paper's on an Intel i5-8250U "
         "laptop. Data size: revolutions used for that force (RNN: sequences of 10 revolutions).",
     ]
-    names = {"paper": "test split", "kfold": "10-fold CV", "grouped": "runs held out", "lodo": "day held out"}
+    names = {
+        "paper": "test split",
+        "kfold": f"{k_cv}-fold CV",
+        "grouped": "runs held out",
+        "lodo": "day held out",
+    }
     lines += [
         f"* {', '.join(sorted(forces))}, {names.get(protocol, protocol)}: {note}."
         for (protocol, note), forces in sorted(notes.items())
