@@ -166,7 +166,9 @@ def test_unknown_force_or_method(smoke_lake: Path) -> None:
 
 
 def test_too_few_revolutions_for_ten_folds(smoke_lake: Path, tmp_path: Path) -> None:
-    """A campaign with a handful of driving revolutions cannot give 10 folds: say so, by name."""
+    """Six driving revolutions of one run: the 10-fold CV is n/a there (the table says why; see
+    the one-driving-run test below), but the registered model needs two runs to calibrate its
+    interval on a run held out, and the paper split seven revolutions: each says so, by name."""
     lake = tmp_path / "lake"
     shutil.copytree(smoke_lake, lake)
     folder = lake / "revolutions"
@@ -179,7 +181,7 @@ def test_too_few_revolutions_for_ten_folds(smoke_lake: Path, tmp_path: Path) -> 
             frame.head(6).write_parquet(path)
     params = _params(["physics"])
     params["train"]["protocols"] = ["kfold"]
-    with pytest.raises(BadInputError, match=r"only 6 revolutions for 10 folds"):
+    with pytest.raises(BadInputError, match=r"only 1 run, so no run can be held out"):
         train_force_method(lake, "Fx", "physics", track=False, out_root=tmp_path / "m", params=params)
     params["train"]["protocols"] = ["paper"]
     with pytest.raises(BadInputError, match=r"only 6 revolutions, too few for a 70/15/15 split"):
@@ -261,3 +263,63 @@ def test_the_cli_reports_progress_as_plain_lines_when_not_a_terminal(
     assert lines[-1].endswith("about 0:00 left") and "\r" not in proc.stderr
     for force in ("Fx", "Fy", "Fz"):
         assert (tmp_path / "models" / f"{force}-physics" / "metrics.json").is_file()
+
+
+def test_a_campaign_with_one_driving_run_trains_fx_and_reports_the_protocols_it_cannot_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One driving run on one day: Fx's runs-held-out and day-held-out protocols cannot run. The
+    stage succeeds (so `dvc repro` does), with n/a and the reason in metrics.json and the table;
+    the registered role, on every maneuver, has runs and days enough."""
+    from typer.testing import CliRunner
+
+    from tirelake.cli import report as report_cli
+    from tirelake.cli import train as train_cli
+    from tirelake.features.params import FeatureParams
+    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
+    from tirelake.ingest import ingest_campaign
+    from tirelake.report.step import build_report
+    from tirelake.rig.simulator import simulate
+
+    runs = ["d1_fr_v060_step", "d2_fr_v060_step", "d3_dr_v060_step"]
+    campaign = simulate("smoke", seed=5, out=tmp_path / "campaign", runs=runs).campaign_dir
+    lake = tmp_path / "lake"
+    ingest_campaign(campaign, lake)
+    (name,) = lake_campaigns(lake)
+    featurize_campaign(lake, name, FeatureParams())
+    monkeypatch.setenv("TIRELAKE_ROOT", str(tmp_path))  # no params.yaml there: the defaults
+    import typer
+
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    for module in (train_cli, report_cli):
+        module.register(app)
+    out = tmp_path / "models"
+    args = [
+        "train",
+        "--lake",
+        str(lake),
+        "--target",
+        "Fx",
+        "--method",
+        "physics",
+        "--no-track",
+        "--out",
+        str(out),
+    ]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, (result.output, result.exception)
+    metrics = json.loads((out / "Fx-physics" / "metrics.json").read_text())
+    protocols = metrics["protocols"]
+    assert protocols["paper"]["n_folds"] == 1 and np.isfinite(metrics["test_nrms"])
+    for protocol, reason in (("grouped", "only 1 run"), ("lodo", "one day")):
+        assert protocols[protocol]["n_folds"] == 0 and np.isnan(protocols[protocol]["nrms_mean"])
+        assert protocols[protocol]["note"].startswith("n/a: ") and reason in protocols[protocol]["note"]
+    registered = metrics["registered"]["protocols"]
+    assert np.isfinite(registered["grouped"]["nrms_pooled"]) and np.isfinite(
+        registered["lodo"]["nrms_pooled"]
+    )
+    table = build_report(out, tmp_path / "reports").markdown
+    row = next(line for line in table.splitlines() if line.startswith("| Fx | Physics"))  # the first table
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[5] == "—" and cells[6] == "—"  # runs held out, day held out
+    assert "Fx, runs held out: n/a: " in table and "Fx, day held out: n/a: " in table

@@ -177,3 +177,25 @@ def test_one_maneuver_draws_the_validation_runs_as_before(fz):
         chosen.append(name)
         count += int(np.sum(single.groups == name))
     assert set(single.groups[val]) == set(chosen) and fit.size + val.size == train.size
+
+
+def test_a_protocol_the_data_cannot_run_is_na_with_its_reason_and_the_others_run(make_table):
+    """In training (``evaluate`` / ``submit_protocols``) a protocol the campaign cannot run — one
+    run, one day, fewer revolutions than folds — is no fold and NaN numbers with the reason as its
+    note; the paper split still runs. Called alone, each protocol still refuses (test above)."""
+    one_run = build_dataset(make_table({"r1": list(range(8))}), "Fz", maneuvers=None)
+    results = evaluate(one_run, _Mean())
+    assert results["paper"].available and len(results["paper"].folds) == 1
+    for name, reason in (
+        ("kfold", "only 8 revolutions for 10 folds"),
+        ("grouped", "only 1 run"),
+        ("lodo", "one day"),
+    ):
+        r = results[name]
+        assert not r.available and r.folds == [] and r.note.startswith("n/a: ") and reason in r.note, r.note
+        assert np.isnan(r.summary()["nrms_mean"]) and r.summary()["n_folds"] == 0
+        assert r.metrics() == {f"{name}/n_folds": 0.0}  # the tracking server takes no NaN: no fold, said
+        assert r.predictions(one_run).height == 0 and "residual_n" in r.predictions(one_run).columns
+    assert results["kfold"].n_splits_requested == 10
+    with pytest.raises(BadInputError, match="too few for a 70/15/15 split"):
+        evaluate(build_dataset(make_table({"r1": list(range(5))}), "Fz", maneuvers=None), _Mean())

@@ -234,3 +234,31 @@ def test_fig15_has_one_branch_per_cornering_load() -> None:
     branches = _fy_branches(frame)
     assert [label for label, _ in branches] == ["Fz ≈ 2080 N", "Fz ≈ 6240 N", "α = 0 runs"]
     assert [part.height for _, part in branches] == [3, 2, 2]
+
+
+def test_the_calibration_effect_table_says_na_for_a_protocol_the_campaign_cannot_run() -> None:
+    from tirelake.report import calibration_effect
+
+    nan = float("nan")
+    document = {
+        "runs": 3,
+        "runs_corrected": 3,
+        "installations": 1,
+        "rows": [
+            {
+                "force": "Fz",
+                "method": "nn",
+                "uncorrected": {"paper": 0.61, "lodo": nan},
+                "corrected": {"paper": 0.57, "lodo": nan},
+            },
+            {
+                "force": "Fy",
+                "method": "rf",
+                "uncorrected": {"paper": 3.0, "lodo": 9.0},
+                "corrected": {"paper": 2.0, "lodo": 3.0},
+            },
+        ],
+    }
+    text = calibration_effect.markdown(document)
+    assert "| Fz | nn | 0.61 → 0.57 | n/a → n/a | n/a × |" in text
+    assert "| Fy | rf | 3.00 → 2.00 | 9.00 → 3.00 | 1.5 × |" in text

@@ -98,8 +98,18 @@ class ProtocolResult:
     def nrms_values(self) -> np.ndarray:
         return np.array([f.test_nrms for f in self.folds])
 
+    @property
+    def available(self) -> bool:
+        """False for a protocol the data cannot run (its ``note`` says why): no fold, NaN numbers."""
+        return bool(self.folds)
+
     def summary(self) -> dict[str, float]:
-        """NRMS min / mean / max / std over folds (one fold: all equal), RMSE mean, time and sizes."""
+        """NRMS min / mean / max / std over folds (one fold: all equal), RMSE mean, time and sizes;
+        NaN (and no folds) for a protocol the data cannot run."""
+        if not self.folds:
+            keys = ("nrms_min", "nrms_mean", "nrms_max", "nrms_std", "rmse_mean_n", "val_nrms_mean")
+            keys += ("train_seconds_total", "train_seconds_mean", "n_train_mean", "n_test_mean")
+            return {k: float("nan") for k in keys} | {"n_folds": 0.0}
         v = self.nrms_values
         r = np.array([f.test_rmse for f in self.folds])
         vals = [f.val_nrms for f in self.folds if f.val_nrms is not None]
@@ -136,6 +146,13 @@ class ProtocolResult:
 
     def predictions(self, dataset: ForceDataset) -> pl.DataFrame:
         """Every test prediction with its revolution's keys, for measured-vs-estimated and residual plots."""
+        if not self.folds:  # none: the same columns, no row
+            return dataset.keys.head(0).with_columns(
+                pl.lit(0).alias("fold"),
+                pl.lit(0.0).alias("measured_n"),
+                pl.lit(0.0).alias("estimated_n"),
+                pl.lit(0.0).alias("residual_n"),
+            )
         frames = []
         for f in self.folds:
             frames.append(
@@ -526,13 +543,27 @@ def submit_protocols(
     if unknown:
         raise BadInputError(f"unknown protocol(s) {', '.join(unknown)}: choose among {', '.join(PROTOCOLS)}")
     options = options or {}
-    plans = {name: PLANS[name](dataset, **options.get(name, {})) for name in protocols}
+    plans = {name: _plan_or_unavailable(name, dataset, options.get(name, {})) for name in protocols}
     return {name: submit(plan, dataset, estimator, pool) for name, plan in _costliest_first(plans)}
+
+
+def _plan_or_unavailable(name: str, dataset: ForceDataset, options: dict[str, Any]) -> ProtocolPlan:
+    """The protocol's folds; for one the data cannot run (too few runs or days, too few
+    revolutions for the folds), a plan of no fold whose note says why: the table shows it as n/a
+    and the other protocols still run. The paper split is the table's first column: without it
+    there is nothing to report, so its refusal stands."""
+    try:
+        return PLANS[name](dataset, **options)
+    except BadInputError as exc:
+        if name == "paper":
+            raise
+        requested = int(options.get("n_splits", 10)) if name in ("kfold", "grouped") else 0
+        return ProtocolPlan(name, [], requested, note=f"n/a: {exc}")
 
 
 def _costliest_first(plans: dict[str, ProtocolPlan]) -> list[tuple[str, ProtocolPlan]]:
     """Protocols by their largest fold, so a pool's last fits are small ones (results keep their order)."""
-    return sorted(plans.items(), key=lambda item: -max(f.train.size for f in item[1].folds))
+    return sorted(plans.items(), key=lambda item: -max((f.train.size for f in item[1].folds), default=0))
 
 
 def evaluate(

@@ -222,7 +222,8 @@ def submit_registered(
     pending: dict[str, Any] = {}
     reused: list[str] = []
     for name in ("grouped", "lodo"):
-        if reuse and name in reuse:
+        plan = getattr(reuse.get(name), "plan", None) if reuse else None
+        if reuse and name in reuse and (plan is None or plan.folds):  # never a protocol that could not run
             found = reuse[name]
             pending[name] = found if hasattr(found, "result") else _Finished(found)
             reused.append(name)

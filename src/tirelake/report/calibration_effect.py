@@ -14,6 +14,7 @@ is left out for its cost (its day-held-out NRMS on corrected windows is in the m
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -183,10 +184,15 @@ def markdown(document: dict[str, Any]) -> str:
         u, c = row["uncorrected"], row["corrected"]
         ratio = c["lodo"] / c["paper"] if c["paper"] > 0 else float("nan")
         lines.append(
-            f"| {row['force']} | {row['method']} | {u['paper']:.2f} → {c['paper']:.2f} "
-            f"| {u['lodo']:.2f} → {c['lodo']:.2f} | {ratio:.1f} × |"
+            f"| {row['force']} | {row['method']} | {_num(u['paper'])} → {_num(c['paper'])} "
+            f"| {_num(u['lodo'])} → {_num(c['lodo'])} | {_num(ratio, 1)} × |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _num(value: float, digits: int = 2) -> str:
+    """A number of the table; "n/a" for a protocol the campaign cannot run (one day: no day held out)."""
+    return f"{value:.{digits}f}" if math.isfinite(value) else "n/a"
 
 
 __all__ = ["METHODS", "markdown", "measure", "uncorrected", "write"]
