@@ -105,6 +105,12 @@ def test_the_paper_roles_folds_are_reused_when_it_trained_on_the_same_revolution
     role = train_registered(whole, estimator, reuse=results, domain=DOMAIN)
     assert role.reused == ("grouped", "lodo") and role.results["grouped"] is results["grouped"]
     assert role.model.n_train_ == len(whole)  # the registered model learnt from every revolution
+    # a protocol the paper's role could not run (n/a: no fold) is fitted afresh, never taken over
+    from tirelake.models.protocols import ProtocolResult
+
+    unavailable = ProtocolResult("lodo", "Fz", "physics", [], 0, note="n/a: one day")
+    again = train_registered(whole, estimator, reuse={**results, "lodo": unavailable}, domain=DOMAIN)
+    assert again.reused == ("grouped",) and again.results["lodo"].folds
 
 
 def test_a_registered_model_saves_and_loads_with_its_domain_and_interval(smoke_table, tmp_path):

@@ -222,8 +222,7 @@ def submit_registered(
     pending: dict[str, Any] = {}
     reused: list[str] = []
     for name in ("grouped", "lodo"):
-        plan = getattr(reuse.get(name), "plan", None) if reuse else None
-        if reuse and name in reuse and (plan is None or plan.folds):  # never a protocol that could not run
+        if reuse and name in reuse and _ran(reuse[name]):  # never a protocol that could not run
             found = reuse[name]
             pending[name] = found if hasattr(found, "result") else _Finished(found)
             reused.append(name)
@@ -237,6 +236,12 @@ def submit_registered(
         )
     model = submit_fit_on_all(dataset, estimator, pool, random_state=random_state)
     return PendingRole(dataset, pending, model, confidence, adaptive, dict(domain or {}), tuple(reused))
+
+
+def _ran(protocol: Any) -> bool:
+    """A paper-role protocol, pending or finished, that has folds (not one the data could not run)."""
+    plan = getattr(protocol, "plan", None)
+    return bool(plan.folds if plan is not None else getattr(protocol, "folds", True))
 
 
 def train_registered(dataset: ForceDataset, estimator: ForceEstimator, **options: Any) -> RegisteredRole:
