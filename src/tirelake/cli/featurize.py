@@ -81,7 +81,6 @@ def featurize_command(
     quiet: QuietOption = False,
 ) -> None:
     from tirelake.cli import fail
-    from tirelake.config import project_root
     from tirelake.flows.featurize import lake_campaigns, resolve_defaults
     from tirelake.rig.campaign import named_campaign
 
@@ -89,7 +88,7 @@ def featurize_command(
     summaries: list[FeaturizeSummary] = []
     try:
         lake_dir, params = resolve_defaults(lake)
-        campaigns = [named_campaign(campaign, project_root())] if campaign else lake_campaigns(lake_dir)
+        campaigns = [named_campaign(campaign)] if campaign else lake_campaigns(lake_dir)
         if not campaigns:
             raise BadInputError(
                 f"the lake {lake_dir} holds no campaign: run `tirelake ingest CAMPAIGN_DIR` first"

@@ -37,7 +37,6 @@ def register(app: typer.Typer) -> None:
         """Write <out>/nrms_table.md (the paper's Table 2 and our protocols), <out>/metrics.json
         (for `dvc metrics show`), <out>/figures/*.png and <out>/plots/*.csv (for `dvc plots show`),
         from the training step's <models>/<force>-<method>/ outputs; print the table."""
-        from tirelake.config import project_root
         from tirelake.report.step import build_report
         from tirelake.rig.campaign import named_campaign
 
@@ -54,7 +53,7 @@ def register(app: typer.Typer) -> None:
             n_points=n_points,
             figure_method=report.get("figure_method", "nn"),
             calibration_effect_json=resolve(Path(report.get("out", "reports")) / "calibration_effect.json"),
-            campaign=named_campaign(campaign, project_root()) if campaign else None,
+            campaign=named_campaign(campaign) if campaign else None,
         )
         if show:
             typer.echo(result.markdown)

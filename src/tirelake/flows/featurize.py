@@ -548,7 +548,7 @@ def build_features(lake: str | None = None, campaign: str | None = None) -> dict
     lake_dir, params = resolve_defaults(lake, flows=True)
     register_revolutions(params.n_points)
     installation.register()
-    campaigns = [named_campaign(campaign, project_root())] if campaign else lake_campaigns(lake_dir)
+    campaigns = [named_campaign(campaign)] if campaign else lake_campaigns(lake_dir)
     if not campaigns:
         raise BadInputError(f"the lake {lake_dir} holds no campaign: run the ingest first")
     summaries = []

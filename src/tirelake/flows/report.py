@@ -90,13 +90,12 @@ def wanted_pairs(
 def campaign_models(campaign: str | None, params: dict[str, Any] | None = None) -> Path:
     """The flows' training outputs of ``campaign`` (an id or a campaign folder), or of the only
     campaign they hold: ``<flows.models>/<campaign id>/``."""
-    from tirelake.config import project_root
     from tirelake.rig.campaign import named_campaign
 
     params = params if params is not None else load_params()
     root = resolve(params["flows"]["models"])
     if campaign:
-        return root / named_campaign(campaign, project_root())
+        return root / named_campaign(campaign)
     found = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
     if len(found) != 1:
         raise BadInputError(

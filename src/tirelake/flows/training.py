@@ -33,7 +33,7 @@ import numpy as np
 import polars as pl
 
 from tirelake import tracking
-from tirelake.config import load_params, project_root, resolve
+from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
 from tirelake.lake import store
 from tirelake.lake.location import Lake, S3Lake, as_lake
@@ -123,7 +123,7 @@ def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> st
     if not campaigns:
         raise BadInputError(_no_revolutions(lake))
     if campaign is not None:
-        campaign = named_campaign(campaign, project_root())
+        campaign = named_campaign(campaign)
     if campaign is None:
         if len(campaigns) > 1:
             raise BadInputError(

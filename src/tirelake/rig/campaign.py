@@ -174,14 +174,19 @@ def read_campaign_yaml(path: str | Path) -> CampaignSpec:
 
 def named_campaign(choice: str, root: Path | None = None) -> str:
     """The campaign id that ``choice`` names: a campaign id as it is, or a campaign folder (absolute,
-    or relative to the working directory or ``root``), whose id is its own ``campaign.yaml``'s.
+    or relative to the working directory or ``root``, by default the project root that params.yaml
+    paths are relative to), whose id is its own ``campaign.yaml``'s.
 
     Why a folder too: the DVC pipeline names its campaign by the folder it ingests
     (params.yaml ``ingest.campaign``), so every stage trains exactly the campaign it ingested, read
     from the campaign's metadata, however many others the lake holds. A folder without a
     campaign.yaml is an error that names it, not an id nobody has.
     """
-    for folder in (Path(choice), *((root / choice,) if root is not None else ())):
+    if root is None:
+        from tirelake.config import project_root
+
+        root = project_root()
+    for folder in (Path(choice), root / choice):
         if folder.is_dir():
             return read_campaign_yaml(folder / "campaign.yaml").campaign_id
     return choice
