@@ -15,6 +15,8 @@ stages:
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/simulate.py
+      - src/tirelake/steps/__init__.py  # the step the command runs
+      - src/tirelake/steps/simulate.py
       - src/tirelake/rig
       - src/tirelake/features  # rig/plots marks the patch featurize finds
       - src/tirelake/lake/__init__.py
@@ -39,6 +41,8 @@ stages:
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/ingest.py
+      - src/tirelake/steps/__init__.py  # the step the command runs
+      - src/tirelake/steps/ingest.py
       - src/tirelake/ingest
       - src/tirelake/lake
       - src/tirelake/rig/__init__.py  # the readers of the rig's export format
@@ -68,9 +72,9 @@ stages:
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/features
-      - src/tirelake/flows/__init__.py
-      - src/tirelake/flows/featurize.py
       - src/tirelake/cli/featurize.py
+      - src/tirelake/steps/__init__.py  # the step the command runs
+      - src/tirelake/steps/featurize.py
       - src/tirelake/lake
       - src/tirelake/rig/__init__.py
       - src/tirelake/rig/campaign.py  # the campaign named by its folder: its id from campaign.yaml
@@ -115,11 +119,13 @@ stages:
         - src/tirelake/errors.py
         - src/tirelake/cli/train.py
         - src/tirelake/cli/progress.py
+        - src/tirelake/steps/__init__.py  # the step the command runs
+        - src/tirelake/steps/train.py
         - src/tirelake/models
         - src/tirelake/features/__init__.py
+        - src/tirelake/features/calibration.py  # features.params (the window count) and its imports
+        - src/tirelake/features/params.py
         - src/tirelake/features/table.py
-        - src/tirelake/flows/__init__.py
-        - src/tirelake/flows/training.py
         - src/tirelake/lake
         - src/tirelake/rig/__init__.py  # the campaign named by its folder: its id from campaign.yaml
         - src/tirelake/rig/campaign.py
@@ -155,12 +161,15 @@ stages:
       - src/tirelake/cli/progress.py
       - src/tirelake/report
       - src/tirelake/models
+      - src/tirelake/steps/__init__.py  # the steps the commands run (report/calibration-effect)
+      - src/tirelake/steps/calibration_effect.py
+      - src/tirelake/steps/report.py
+      - src/tirelake/steps/train.py
       - src/tirelake/features/__init__.py
       - src/tirelake/features/calibration.py
       - src/tirelake/features/installation.py
+      - src/tirelake/features/params.py
       - src/tirelake/features/table.py
-      - src/tirelake/flows/__init__.py
-      - src/tirelake/flows/training.py
       - src/tirelake/lake
       - src/tirelake/rig/__init__.py  # the campaign named by its folder: its id from campaign.yaml
       - src/tirelake/rig/campaign.py
@@ -194,12 +203,15 @@ stages:
       - src/tirelake/cli/progress.py
       - src/tirelake/report
       - src/tirelake/models  # report/figures draws with the models' own plots
+      - src/tirelake/steps/__init__.py  # the steps the commands run (report/calibration-effect)
+      - src/tirelake/steps/calibration_effect.py
+      - src/tirelake/steps/report.py
+      - src/tirelake/steps/train.py
       - src/tirelake/features/__init__.py
       - src/tirelake/features/calibration.py
       - src/tirelake/features/installation.py
+      - src/tirelake/features/params.py
       - src/tirelake/features/table.py
-      - src/tirelake/flows/__init__.py
-      - src/tirelake/flows/training.py
       - src/tirelake/lake
       - src/tirelake/rig/__init__.py  # the campaign named by its folder: its id from campaign.yaml
       - src/tirelake/rig/campaign.py

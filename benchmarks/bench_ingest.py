@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.common import timed, write_report
-from tirelake.ingest import ingest_campaign
+from tirelake.steps.ingest import ingest_campaign
 
 TARGET = 30e6
 

@@ -63,12 +63,12 @@ def _setup(root: Path):
     from tirelake.config import DEFAULTS
     from tirelake.features.params import FeatureParams
     from tirelake.features.table import register_revolutions
-    from tirelake.flows.featurize import featurize_campaign
-    from tirelake.ingest import ingest_campaign
     from tirelake.lake.scan import scan_table
     from tirelake.models import dataset_for, make_estimator
     from tirelake.online.models import ForceModel, ForceModels
     from tirelake.rig.simulator import simulate
+    from tirelake.steps.featurize import featurize_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     sim = simulate("smoke", seed=7, out=root / "campaign")
     lake = root / "lake"
@@ -206,7 +206,7 @@ def _filters(sim, lake: Path, table, config) -> dict[str, Any]:
 
     from tirelake.models import dataset_for, evaluate, make_estimator, nrms
     from tirelake.online.passage import plan_for
-    from tirelake.online.training import online_table
+    from tirelake.steps.online_table import online_table
 
     ahead: dict[str, dict[str, float]] = {}
     for speed, run in SPEED_RUNS.items():

@@ -38,7 +38,7 @@ import polars as pl
 from benchmarks.common import write_report
 from benchmarks.truth import load_run, match_truth, truth_revolutions
 from tirelake.features.params import FeatureParams
-from tirelake.features.step import featurize_run
+from tirelake.features.run import featurize_run
 from tirelake.rig.campaign import TireSpec
 from tirelake.rig.schedule import PRESETS, build_plan
 from tirelake.rig.simulator import SimulatorConfig, default_campaign, simulate

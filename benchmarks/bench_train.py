@@ -86,9 +86,9 @@ def load_table(args: argparse.Namespace) -> tuple[Any, str]:
         return scan_table(args.lake, "revolutions").collect(), f"revolutions of the lake {args.lake}"
     from tirelake.config import DEFAULTS
     from tirelake.features.params import FeatureParams
-    from tirelake.flows.featurize import featurize_campaign
-    from tirelake.ingest import ingest_campaign
     from tirelake.rig.simulator import simulate
+    from tirelake.steps.featurize import featurize_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     with tempfile.TemporaryDirectory(prefix="tirelake-bench-train-") as tmp:
         sim = simulate("paper", seed=args.sim_seed, out=Path(tmp) / "campaign", workers=2)

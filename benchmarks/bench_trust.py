@@ -22,10 +22,10 @@ import numpy as np
 import polars as pl
 
 from tirelake.config import load_params, project_root
-from tirelake.flows.training import _registered_options, revolutions_for
 from tirelake.models import build_dataset, make_estimator
 from tirelake.models.domain import InputDomain
 from tirelake.models.registered import train_registered
+from tirelake.steps.train import registered_options, revolutions_for
 
 
 def _rmse(residual: np.ndarray) -> float:
@@ -35,7 +35,7 @@ def _rmse(residual: np.ndarray) -> float:
 def measure(lake: Path, methods: list[str]) -> dict:
     params = load_params()
     train = params["train"]
-    options = _registered_options(train)
+    options = registered_options(train)
     table, campaign, _ = revolutions_for(lake, None, 71)
     cornering = build_dataset(table, "Fy")  # the paper's maneuvers: cornering
     free = build_dataset(table, "Fy", maneuvers=["free_rolling"])

@@ -163,10 +163,10 @@ def build_table(
     ingest and featurize one configuration; the revolutions joined to the truth."""
     from tirelake.features.params import FeatureParams
     from tirelake.features.table import register_revolutions
-    from tirelake.flows.featurize import featurize_campaign
-    from tirelake.ingest import ingest_campaign
     from tirelake.lake.scan import scan_table
     from tirelake.rig.simulator import SimulatorConfig, simulate
+    from tirelake.steps.featurize import featurize_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     folder = work / name
     if folder.exists():

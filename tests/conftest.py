@@ -53,8 +53,8 @@ def smoke_lake(smoke_campaign, tmp_path_factory: pytest.TempPathFactory) -> Path
     """The smoke campaign ingested and featurized into a lake (read-only for tests: copy to change it)."""
     from tirelake.config import DEFAULTS
     from tirelake.features.params import FeatureParams
-    from tirelake.flows.featurize import featurize_campaign
-    from tirelake.ingest import ingest_campaign
+    from tirelake.steps.featurize import featurize_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     lake = tmp_path_factory.mktemp("smoke-lake") / "lake"
     ingest_campaign(smoke_campaign.campaign_dir, lake)

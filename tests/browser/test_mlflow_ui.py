@@ -1,7 +1,7 @@
 """The MLflow UI in headless Chromium: the campaign's experiment lists its runs with the NRMS metric,
 a run shows its plots, the registry shows the champion alias.
 
-The UI (``mlflow server``, started by tirelake.services on a free port) reads a temporary store the
+The UI (``mlflow server``, started by tirelake.flows.services on a free port) reads a temporary store the
 training step wrote for the smoke campaign. Chromium is driven from its command line (headless.py:
 ``--dump-dom`` for what the React app rendered, ``--screenshot`` for a person); without a Chromium
 the tests are skipped, saying so. The screenshots (and the DOMs) are kept in
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tirelake import services
+from tirelake.flows import services
 
 from .headless import ARTIFACTS, REPO, dom, needs_chromium, page
 
@@ -32,7 +32,7 @@ def ui(smoke_lake: Path, tmp_path_factory: pytest.TempPathFactory):
 
     from tirelake import tracking
     from tirelake.config import load_params
-    from tirelake.flows.training import train_all
+    from tirelake.steps.train import train_all
 
     root = tmp_path_factory.mktemp("ui-project")
     params = load_params(REPO)

@@ -5,7 +5,7 @@ Why: the pipeline's stages are subflow runs and its NRMS table is a markdown art
 sees them on the flow run's page (flows/pipeline.py); tests/flows/test_serve.py finds them through
 the API, this test in the page the UI renders.
 
-What: a real ``prefect server start`` (tirelake.services, 127.0.0.1, a free port) in a temporary
+What: a real ``prefect server start`` (tirelake.flows.services, 127.0.0.1, a free port) in a temporary
 project; the pipeline runs against it in a process of its own (``PREFECT_API_URL`` in its
 environment, as in a served flow run), on the smoke campaign, with the cheapest training (Fz, the
 physics baseline, 3 folds) and its lake, report and MLflow store in the project.
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import pytest
 
-from tirelake import services
+from tirelake.flows import services
 
 from .headless import dom, needs_chromium, page, reap
 

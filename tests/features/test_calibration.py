@@ -19,12 +19,12 @@ import pytest
 from tirelake.features.calibration import CalibrationParams, SensorCalibration, estimate_calibration
 from tirelake.features.installation import assign_installations
 from tirelake.features.params import FeatureParams
-from tirelake.features.step import featurize_run
-from tirelake.flows.featurize import featurize_campaign, lake_campaigns, load_run, plan_runs
-from tirelake.ingest.step import ingest_campaign
+from tirelake.features.run import featurize_run
 from tirelake.lake.catalog import connect
 from tirelake.lake.location import as_lake
 from tirelake.rig.simulator import simulate
+from tirelake.steps.featurize import featurize_campaign, lake_campaigns, load_run, plan_runs
+from tirelake.steps.ingest import ingest_campaign
 
 SEED = 7
 REGLUED = "d2_co_v060_fz2080_step"  # mid-day 2
@@ -165,8 +165,8 @@ def test_the_estimator_sees_an_ideal_sensor_as_ideal(campaign) -> None:
 
 def test_the_uncorrected_windows_are_the_sensors_own(campaign) -> None:
     """``report.calibration_effect.uncorrected`` turns the stored windows back: the leak reappears."""
-    from tirelake.flows.training import revolutions_for
     from tirelake.report.calibration_effect import uncorrected
+    from tirelake.steps.train import revolutions_for
 
     root, truth = campaign
     revolutions, _, _ = revolutions_for(as_lake(root / "lake"), None, 71)
@@ -209,8 +209,8 @@ def test_simulating_a_reglue_of_an_unknown_run_is_refused(tmp_path) -> None:
 def test_the_correction_is_what_lets_a_model_hold_on_a_day_it_never_saw(campaign) -> None:
     """The physics baseline for Fy, day held out: the uncorrected windows carry each gluing's leak."""
     from tirelake.config import load_params
-    from tirelake.flows.training import revolutions_for
     from tirelake.report.calibration_effect import markdown, measure
+    from tirelake.steps.train import revolutions_for
 
     root, _ = campaign
     revolutions, _, _ = revolutions_for(as_lake(root / "lake"), None, 71)
@@ -230,8 +230,8 @@ def test_the_corrected_side_is_read_from_the_training_stage_only_when_it_is_the_
     import json
 
     from tirelake.config import load_params
-    from tirelake.flows.training import revolutions_for, train_force_method
     from tirelake.report.calibration_effect import measure, trained_corrected
+    from tirelake.steps.train import revolutions_for, train_force_method
 
     root, _ = campaign
     lake = as_lake(root / "lake")

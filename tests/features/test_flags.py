@@ -11,7 +11,7 @@ import pytest
 
 from tirelake.features.inputs import RunSignals
 from tirelake.features.revolutions import index_pulses
-from tirelake.features.step import featurize_run
+from tirelake.features.run import featurize_run
 from tirelake.features.table import FLAG_COLUMNS
 
 from .conftest import sim_runs

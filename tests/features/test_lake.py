@@ -22,9 +22,9 @@ def lake(tmp_path_factory: pytest.TempPathFactory, smoke_dir: Path) -> Path:
     """Three smoke runs ingested, then featurized once."""
     import shutil
 
-    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
-    from tirelake.ingest import ingest_campaign
     from tirelake.rig.test_plan import read_test_plan, write_test_plan
+    from tirelake.steps.featurize import featurize_campaign, lake_campaigns
+    from tirelake.steps.ingest import ingest_campaign
 
     root = tmp_path_factory.mktemp("features-lake")
     campaign = root / "campaign"
@@ -69,7 +69,7 @@ def test_revolutions_are_visible_through_sql(lake: Path) -> None:
 
 
 def test_unchanged_runs_are_skipped_and_changed_knobs_redo_them(lake: Path) -> None:
-    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
+    from tirelake.steps.featurize import featurize_campaign, lake_campaigns
 
     (name,) = lake_campaigns(lake)
     before = {p: p.stat().st_mtime_ns for p in (lake / TABLE).rglob("*.parquet")}
@@ -83,7 +83,7 @@ def test_unchanged_runs_are_skipped_and_changed_knobs_redo_them(lake: Path) -> N
 
 
 def test_partitions_of_runs_no_longer_in_the_lake_are_removed(lake: Path) -> None:
-    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
+    from tirelake.steps.featurize import featurize_campaign, lake_campaigns
 
     (name,) = lake_campaigns(lake)
     ghost = lake / TABLE / f"campaign={name}" / "day=2019-06-10" / "run=gone"
@@ -98,7 +98,7 @@ def test_a_damaged_signals_part_fails_its_run_by_name(lake: Path, tmp_path: Path
     """Issue 20: featurize said "internal error ComputeError" with no file for a truncated part."""
     import shutil
 
-    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
+    from tirelake.steps.featurize import featurize_campaign, lake_campaigns
 
     copy = Path(shutil.copytree(lake, tmp_path / "lake"))
     part = next(copy.glob(f"signals/*/*/run={RUNS[0]}/part-0.parquet"))

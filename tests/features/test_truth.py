@@ -15,7 +15,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from tirelake.features.step import featurize_run
+from tirelake.features.run import featurize_run
 from tirelake.rig.simulator import default_campaign, simulate
 
 from .conftest import NOISY_RUNS, SEED, SPEED_RUNS, clean_config, sim_runs

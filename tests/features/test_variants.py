@@ -32,7 +32,7 @@ from benchmarks.truth import load_run
 
 from tirelake.features.extract import locate_patches
 from tirelake.features.params import FeatureParams
-from tirelake.features.step import featurize_run
+from tirelake.features.run import featurize_run
 from tirelake.online.config import StreamConfig
 from tirelake.online.estimator import Calibration, StreamingEstimator
 from tirelake.rig.campaign import read_campaign_yaml
@@ -183,10 +183,10 @@ def test_a_doubtful_run_is_shown_by_featurize_and_runs_and_left_out_of_training(
     from typer.testing import CliRunner
 
     from tirelake.cli import featurize, query
-    from tirelake.ingest import ingest_campaign
     from tirelake.lake.scan import scan_table
     from tirelake.models import dataset_for
     from tirelake.rig.tdms_io import read_daq_tdms, write_daq_tdms
+    from tirelake.steps.ingest import ingest_campaign
 
     source, _ = campaigns["standard"]
     campaign = tmp_path / "campaign"

@@ -13,7 +13,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from tirelake import services
+from tirelake.flows import services
 
 PREFECT = Path(sys.executable).with_name("prefect")
 

@@ -26,8 +26,8 @@ def two(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     one lake, ingested."""
     from dataclasses import replace
 
-    from tirelake.ingest import ingest_campaign
     from tirelake.rig.simulator import default_campaign, simulate
+    from tirelake.steps.ingest import ingest_campaign
 
     root = tmp_path_factory.mktemp("two-campaigns")
     first = simulate("smoke", seed=7, out=root / "campaigns" / "first", runs=RUNS).campaign_dir
@@ -75,8 +75,8 @@ def test_a_campaign_is_named_by_its_id_or_its_folder(two: dict[str, Path], tmp_p
 def test_featurize_and_train_the_named_campaign_of_a_lake_holding_two(
     two: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from tirelake.flows.featurize import lake_campaigns
     from tirelake.lake.scan import scan_table
+    from tirelake.steps.featurize import lake_campaigns
 
     monkeypatch.setenv("TIRELAKE_ROOT", str(two["root"]))  # no params.yaml there: the defaults
     lake = two["lake"]

@@ -127,5 +127,5 @@ def test_the_closure_follows_lazy_and_relative_imports() -> None:
     """The checker itself: a lazy import inside a function and a submodule import are followed."""
     featurize = _closure(_command_entry("featurize"))
     assert SRC / "tirelake" / "features" / "calibration.py" in featurize
-    assert SRC / "tirelake" / "flows" / "featurize.py" in featurize
+    assert SRC / "tirelake" / "steps" / "featurize.py" in featurize
     assert SRC / "tirelake" / "models" / "nn.py" not in featurize  # training code is not featurize's

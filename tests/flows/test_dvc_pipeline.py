@@ -96,8 +96,8 @@ def test_the_smoke_deployment_leaves_the_pipeline_clean(clone: tuple[Path, dict[
     lake and models DVC versions: `dvc status` is clean after the repro and after a later flow run,
     and each lake holds what it should."""
     from tirelake.config import load_params
-    from tirelake.flows.featurize import lake_campaigns
     from tirelake.rig.campaign import read_campaign_yaml
+    from tirelake.steps.featurize import lake_campaigns
 
     repo, _ = clone
     for when in ("after-repro", "after-flow"):

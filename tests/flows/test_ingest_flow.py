@@ -31,7 +31,7 @@ def test_the_flow_ingests_like_the_cli_and_publishes_the_summary(tmp_path):
     from prefect.testing.utilities import prefect_test_harness
 
     from tirelake.flows.ingest import SUMMARY_KEY, ingest_campaign_flow
-    from tirelake.ingest import ingest_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     cf = _campaign_fixtures()
     campaign = cf.write_campaign(tmp_path / "campaign")

@@ -1,4 +1,4 @@
-"""The served pipeline: a real Prefect server, the serving process and the MLflow UI (tirelake.services),
+"""The served pipeline: a real Prefect server, the serving process and the MLflow UI (flows.services),
 then ``prefect deployment run 'tire-force-pipeline/local' -p campaign=<smoke> --watch`` as a lab engineer
 types it; afterwards the lake, the MLflow runs and the flow run's artifacts are checked, and every
 process started is stopped by its process id, even when the test fails.
@@ -18,7 +18,7 @@ import psutil
 import pytest
 import yaml
 
-from tirelake import services
+from tirelake.flows import services
 
 REPO = Path(__file__).resolve().parents[2]
 FORCES = ["Fx", "Fy", "Fz"]

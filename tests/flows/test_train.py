@@ -15,8 +15,8 @@ import pytest
 
 from tirelake.config import load_params
 from tirelake.errors import BadInputError
-from tirelake.flows.training import revolutions_for, train_all, train_force_method
 from tirelake.models import dataset_for
+from tirelake.steps.train import revolutions_for, train_all, train_force_method
 
 # Cheaper hyperparameters than params.yaml's: the test is of the shell, not of the models' accuracy.
 QUICK = {
@@ -271,15 +271,15 @@ def test_a_campaign_with_one_driving_run_trains_fx_and_reports_the_protocols_it_
     """One driving run on one day: Fx's runs-held-out and day-held-out protocols cannot run. The
     stage succeeds (so `dvc repro` does), with n/a and the reason in metrics.json and the table;
     the registered role, on every maneuver, has runs and days enough."""
+    from tirelake.report.step import build_report
     from typer.testing import CliRunner
 
     from tirelake.cli import report as report_cli
     from tirelake.cli import train as train_cli
     from tirelake.features.params import FeatureParams
-    from tirelake.flows.featurize import featurize_campaign, lake_campaigns
-    from tirelake.ingest import ingest_campaign
-    from tirelake.report.step import build_report
     from tirelake.rig.simulator import simulate
+    from tirelake.steps.featurize import featurize_campaign, lake_campaigns
+    from tirelake.steps.ingest import ingest_campaign
 
     runs = ["d1_fr_v060_step", "d2_fr_v060_step", "d3_dr_v060_step"]
     campaign = simulate("smoke", seed=5, out=tmp_path / "campaign", runs=runs).campaign_dir

@@ -174,8 +174,8 @@ def test_wheel_speed_with_wrong_counts_per_rev_contradicts():
 
 def test_alignment_recovers_the_simulators_clocks(sim_template):
     """The simulator's own truth: every run mapped within one Flat-Trac period, inside its uncertainty."""
-    from tirelake.ingest import ingest_campaign
     from tirelake.lake.scan import scan_table
+    from tirelake.steps.ingest import ingest_campaign
 
     lake = sim_template / "lake-alignment"
     summary = ingest_campaign(sim_template / "campaign", lake)

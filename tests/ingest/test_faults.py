@@ -17,10 +17,10 @@ import pytest
 import tirelake_tests_campaign_fixtures as cf  # loaded by this folder's conftest.py
 
 from tirelake.errors import BadInputError
-from tirelake.ingest import ingest_campaign
 from tirelake.lake import store
 from tirelake.lake.scan import scan_table
 from tirelake.lake.schemas import Q_DROPOUT, Q_INDEX, Q_NAN, Q_SATURATED, Q_SPIKE
+from tirelake.steps.ingest import ingest_campaign
 
 CAMPAIGN = "fixture-campaign"
 RUN, DAY = "FR-060-01", cf.DAY1

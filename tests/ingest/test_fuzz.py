@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tirelake.errors import BadInputError
-from tirelake.ingest import ingest_campaign
+from tirelake.steps.ingest import ingest_campaign
 
 DAMAGED = "FR-060-01"
 

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import tirelake_tests_campaign_fixtures as cf  # loaded by this folder's conftest.py
 
-from tirelake.ingest import ingest_campaign
 from tirelake.lake import store
 from tirelake.lake.scan import scan_table
 from tirelake.lake.store import LakeBusyError
+from tirelake.steps.ingest import ingest_campaign
 
 lake_files = cf.lake_files
 
@@ -134,7 +134,8 @@ def test_two_campaigns_ingest_into_one_lake_at_once(tmp_path):
         ingest_campaign(campaign, tmp_path / f"alone-{campaign.name}")
     shared = tmp_path / "shared"
     code = (
-        "import sys; from tirelake.ingest import ingest_campaign; ingest_campaign(sys.argv[1], sys.argv[2])"
+        "import sys; from tirelake.steps.ingest import ingest_campaign; "
+        "ingest_campaign(sys.argv[1], sys.argv[2])"
     )
     procs = [subprocess.Popen([sys.executable, "-c", code, str(c), str(shared)]) for c in (a, b)]
     assert [p.wait(timeout=120) for p in procs] == [0, 0]

@@ -18,8 +18,8 @@ import polars as pl
 import pytest
 import tirelake_tests_campaign_fixtures as cf  # loaded by this folder's conftest.py
 
-from tirelake.ingest import ingest_campaign
 from tirelake.lake.scan import scan_table
+from tirelake.steps.ingest import ingest_campaign
 
 lake_files = cf.lake_files
 

@@ -16,11 +16,11 @@ import tirelake_tests_campaign_fixtures as cf  # loaded by this folder's conftes
 import yaml
 
 from tirelake.errors import BadInputError, RawFormatError
-from tirelake.ingest import ingest_campaign
 from tirelake.lake import store
 from tirelake.lake.scan import scan_table
 from tirelake.lake.schemas import Q_NAN
 from tirelake.rig.flattrac_io import read_flattrac_dat
+from tirelake.steps.ingest import ingest_campaign
 
 RUN, DAY = "FR-060-01", cf.DAY1
 

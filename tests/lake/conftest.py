@@ -29,7 +29,7 @@ cf = _campaign_fixtures()
 def lake(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Three runs: FR-060-01 ingested, CO-030-01 unlabelled (no sync pulses), DR-060-01 ingested,
     plus XX-404 planned with no files (quarantined)."""
-    from tirelake.ingest import ingest_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     root = tmp_path_factory.mktemp("lake-tests")
     extra = cf.plan_row(cf.RunSpec("XX-404", cf.DAY2))

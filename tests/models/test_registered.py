@@ -23,7 +23,7 @@ DOMAIN = {"n_components": 0.999, "quantile": 0.99}
 
 @pytest.fixture(scope="module")
 def smoke_table(smoke_lake):
-    from tirelake.flows.training import revolutions_for
+    from tirelake.steps.train import revolutions_for
 
     return revolutions_for(smoke_lake, None, 71)[0]
 

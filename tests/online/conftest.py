@@ -158,7 +158,7 @@ class ChampionStore:
 def champion_store(smoke_lake: Path, tmp_path_factory: pytest.TempPathFactory) -> ChampionStore:
     """A temporary MLflow store where a quick NN of each force is registered as ``tire-*@champion``."""
     from tirelake.config import load_params
-    from tirelake.flows.training import train_force_method
+    from tirelake.steps.train import train_force_method
 
     root = tmp_path_factory.mktemp("online-mlflow")
     uri = f"sqlite:///{root / 'mlflow.db'}"

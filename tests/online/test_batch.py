@@ -27,7 +27,7 @@ import pytest
 
 from tirelake.features.encoder import fit_lines
 from tirelake.features.extract import locate_patches
-from tirelake.features.step import featurize_run
+from tirelake.features.run import featurize_run
 from tirelake.features.table import FLAG_COLUMNS
 from tirelake.models.metrics import nrms, rmse
 from tirelake.online.estimator import Calibration

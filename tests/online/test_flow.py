@@ -11,7 +11,8 @@ def test_the_flow_estimates_like_the_cli_and_publishes_the_nrms(champions, raw_r
     from prefect.artifacts import Artifact
     from prefect.testing.utilities import prefect_test_harness
 
-    from tirelake.flows.estimate import estimate_forces, estimate_run
+    from tirelake.flows.estimate import estimate_forces
+    from tirelake.steps.estimate import estimate_run
 
     run = raw_runs("d2_co_v060_fz4160_step")
     direct = estimate_run(run.tdms, dat=run.dat, out=tmp_path / "cli.parquet", plot=False)
@@ -38,7 +39,7 @@ def test_the_flow_estimates_like_the_cli_and_publishes_the_nrms(champions, raw_r
 def test_the_online_table_trains_like_the_batch_table(smoke_lake, lake_revolutions):
     """Windows filtered the online way train through the same dataset code (the causal mode's champion)."""
     from tirelake.models import dataset_for
-    from tirelake.online.training import online_table
+    from tirelake.steps.online_table import online_table
 
     zero_phase, campaign, digest = online_table(smoke_lake, filter="zero-phase")
     causal, _, other = online_table(smoke_lake, filter="causal")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tirelake.services import free_port
+from tirelake.flows.services import free_port
 
 pytestmark = pytest.mark.slow
 
@@ -128,9 +128,9 @@ def test_training_logs_to_the_postgres_server_and_estimate_reads_its_champions(
 
     from tirelake.cli import estimate as estimate_cli
     from tirelake.config import load_params
-    from tirelake.flows.training import train_force_method
     from tirelake.models.dataset import FORCES
     from tirelake.online.models import load_models
+    from tirelake.steps.train import train_force_method
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_server)
     monkeypatch.setenv("TIRELAKE_ROOT", str(tmp_path))

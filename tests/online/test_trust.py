@@ -19,7 +19,7 @@ import polars as pl
 import pytest
 
 from tirelake.features.extract import locate_patches
-from tirelake.features.step import featurize_run
+from tirelake.features.run import featurize_run
 from tirelake.models import dataset_for, make_estimator
 from tirelake.models.conformal import ConformalInterval
 from tirelake.models.domain import InputDomain
@@ -234,8 +234,8 @@ def _with_az(signals, az):
 def test_estimate_run_writes_the_columns_the_scores_and_the_figure(raw_runs, trusted_models, tmp_path):
     from matplotlib.collections import PolyCollection
 
-    from tirelake.flows.estimate import estimate_run
     from tirelake.online.scoring import measured_vs_estimated
+    from tirelake.steps.estimate import estimate_run
 
     run = raw_runs(RUN)
     out = tmp_path / f"{RUN}.parquet"

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+from tirelake.report.step import build_report
 
 from tirelake.errors import BadInputError
-from tirelake.report.step import build_report
 from tirelake.report.table import champions, load_rows
 
 

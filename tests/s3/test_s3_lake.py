@@ -73,8 +73,8 @@ def _local_files(lake: Path) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def s3_lake(s3_bucket: str, smoke_dir: Path) -> S3Lake:
     """The smoke campaign ingested and featurized into s3://<fresh bucket>/lake."""
-    from tirelake.flows.featurize import featurize_campaign
-    from tirelake.ingest import ingest_campaign
+    from tirelake.steps.featurize import featurize_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     lake = resolve_lake(f"s3://{s3_bucket}/lake")
     assert isinstance(lake, S3Lake)
@@ -116,7 +116,7 @@ def test_ingest_and_featurize_on_s3_equal_a_local_lake(s3_lake: S3Lake, smoke_la
 def test_training_reads_the_s3_lake_like_a_local_one(
     s3_lake: S3Lake, smoke_lake: Path, tmp_path: Path
 ) -> None:
-    from tirelake.flows.training import revolutions_for, train_force_method
+    from tirelake.steps.train import revolutions_for, train_force_method
 
     remote, campaign, remote_hash = revolutions_for(s3_lake, None, REV_POINTS)
     local, _, local_hash = revolutions_for(smoke_lake, None, REV_POINTS)
@@ -149,8 +149,8 @@ def test_query_on_s3(s3_lake: S3Lake, smoke_lake: Path) -> None:
 
 
 def test_reingest_and_refeaturize_change_nothing(s3_lake: S3Lake, smoke_dir: Path) -> None:
-    from tirelake.flows.featurize import featurize_campaign
-    from tirelake.ingest import ingest_campaign
+    from tirelake.steps.featurize import featurize_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     before = _objects(s3_lake)
     summary = ingest_campaign(smoke_dir, s3_lake)
@@ -162,9 +162,9 @@ def test_reingest_and_refeaturize_change_nothing(s3_lake: S3Lake, smoke_dir: Pat
 
 def test_an_interrupted_ingest_is_repaired(s3_lake: S3Lake, smoke_dir: Path) -> None:
     """A run whose commit record is gone (killed between data and commit) is invisible, then redone."""
-    from tirelake.ingest import ingest_campaign
     from tirelake.lake import store
     from tirelake.lake.scan import scan_table
+    from tirelake.steps.ingest import ingest_campaign
 
     runs = scan_table(s3_lake, "runs").filter(pl.col("status") == "ingested").collect()
     keys = {k: runs[0, k] for k in ("campaign", "day", "run")}
@@ -180,7 +180,7 @@ def test_an_unreachable_endpoint_a_missing_bucket_and_bad_credentials_are_named(
     s3_lake: S3Lake, smoke_dir: Path, monkeypatch: pytest.MonkeyPatch, aws_env, guarded_moto: str
 ) -> None:
     app = _cli()
-    from tirelake.ingest import ingest_campaign
+    from tirelake.steps.ingest import ingest_campaign
 
     before = _objects(s3_lake)
     runner = CliRunner()
@@ -214,9 +214,9 @@ def test_an_unreachable_endpoint_a_missing_bucket_and_bad_credentials_are_named(
 
 
 def test_the_campaign_lock_is_a_lease_object(s3_lake: S3Lake, smoke_dir: Path) -> None:
-    from tirelake.ingest import open_session
     from tirelake.lake.lease import LeaseLostError, campaign_lease, lock_key
     from tirelake.lake.store import LakeBusyError, campaign_lock
+    from tirelake.steps.ingest import open_session
 
     campaign = "sim-smoke"
     client, key = s3_lake.client(), s3_lake.key(*lock_key(campaign))

@@ -4,7 +4,7 @@
 writes one row per revolution (time, revolution, speed, Fx, Fy, Fz, their 90 % intervals and
 domain checks, quality flags); with its Flat-Trac ``.dat`` also NRMS, interval coverage and
 out-of-domain share against it and a measured-vs-estimated PNG
-(``tirelake.flows.estimate.estimate_run``, the function the Prefect flow ``estimate-forces``
+(``tirelake.steps.estimate.estimate_run``, the function the Prefect flow ``estimate-forces``
 runs). ``export-onnx`` writes the champions to ONNX with their scaling in the graph, checks each
 against the original and logs it next to the model in MLflow (``tirelake.online.export``).
 
@@ -115,8 +115,8 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from tirelake.cli import fail
-        from tirelake.flows.estimate import estimate_run
         from tirelake.models.dataset import FORCES
+        from tirelake.steps.estimate import estimate_run
 
         console = Console(stderr=True)
         chosen = tuple(forces or FORCES)
@@ -187,10 +187,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         from tirelake.cli import fail
         from tirelake.config import resolve
-        from tirelake.flows.estimate import feature_params
         from tirelake.models.dataset import FORCES
         from tirelake.online.export import export_models
         from tirelake.online.models import load_models
+        from tirelake.steps.estimate import feature_params
 
         try:
             n_points = feature_params().n_points

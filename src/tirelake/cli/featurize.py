@@ -1,6 +1,6 @@
 """``tirelake featurize [--lake DIR] [--campaign ID]`` and ``tirelake plot-window RUN``: the featurize step.
 
-``featurize`` calls the same ``tirelake.flows.featurize.featurize_campaign`` the Prefect flow
+``featurize`` calls the same ``tirelake.steps.featurize.featurize_campaign`` the Prefect flow
 ``build-features`` is made of (per-run function, atomic partition writes, skip of unchanged
 runs), prints how many revolutions were flagged and why, and exits 0 even when revolutions or runs
 were flagged (they are in the table with their flags); 2 on bad input (no lake, unknown campaign,
@@ -24,11 +24,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError, TirelakeError
 
 if TYPE_CHECKING:
     from tirelake.features.params import FeatureParams
-    from tirelake.flows.featurize import FeaturizeSummary, RunResult
+    from tirelake.steps.featurize import FeaturizeSummary, RunResult
 
 FEATURIZE_HELP = (
     "Contact-patch features: revolutions from the encoder, the patch from two witnesses that must agree "
@@ -81,8 +82,8 @@ def featurize_command(
     quiet: QuietOption = False,
 ) -> None:
     from tirelake.cli import fail
-    from tirelake.flows.featurize import lake_campaigns, resolve_defaults
     from tirelake.rig.campaign import named_campaign
+    from tirelake.steps.featurize import lake_campaigns, resolve_defaults
 
     console = Console(soft_wrap=True)
     summaries: list[FeaturizeSummary] = []
@@ -111,7 +112,7 @@ def _featurize_one(
     lake: Path, campaign: str, params: FeatureParams, workers: int | None, force: bool, quiet: bool
 ) -> FeaturizeSummary:
     """One campaign, with a progress bar on a terminal."""
-    from tirelake.flows.featurize import featurize_campaign
+    from tirelake.steps.featurize import featurize_campaign
 
     progress = _progress(quiet)
     task = None
@@ -185,12 +186,11 @@ def draw_window(
     import numpy as np
     import polars as pl
 
-    from tirelake.config import project_root
     from tirelake.features.filters import zero_phase_lowpass
     from tirelake.features.plots import plot_window
     from tirelake.features.table import TABLE, register_revolutions
-    from tirelake.flows.featurize import resolve_defaults
     from tirelake.lake.scan import read_campaign, scan_table
+    from tirelake.steps.featurize import resolve_defaults
 
     lake_dir, params = resolve_defaults(lake)
     register_revolutions(params.n_points)
@@ -249,7 +249,8 @@ def draw_window(
                 context[f"{name}_filtered"] = zero_phase_lowpass(
                     raw, fs, params.cutoff_hz, params.filter_order
                 )[keep]
-    target = out or project_root() / "reports" / "figures" / f"window_{run}_rev{row['revolution']}.png"
+    figures = resolve(load_params()["report"]["out"]) / "figures"
+    target = out or figures / f"window_{run}_rev{row['revolution']}.png"
     title = (
         f"{row['campaign']} / {run}: revolution {row['revolution']}, "
         f"{row['speed_kph']:.0f} km/h, Fz {row['fz_n'] if row['fz_n'] is None else round(row['fz_n'])} N"

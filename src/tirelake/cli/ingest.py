@@ -1,6 +1,6 @@
 """``tirelake ingest CAMPAIGN_DIR [--lake DIR]``: the ingest step without Prefect (fast, for DVC).
 
-Calls the same ``tirelake.ingest.ingest_campaign`` the Prefect flow's tasks are made of, prints
+Calls the same ``tirelake.steps.ingest.ingest_campaign`` the Prefect flow calls, prints
 the summary, and exits 0 even when runs were quarantined (they are in the runs table with their
 reason); 2 on bad input (no campaign folder, no campaign.yaml, a read-only lake); 1 if a run
 failed with an internal error. ``--strict`` also exits 2 when any run is not cleanly ingested, or
@@ -27,7 +27,8 @@ from tirelake.errors import TirelakeError
 from tirelake.lake.location import resolve_lake
 
 if TYPE_CHECKING:
-    from tirelake.ingest import IngestSummary, RunOutcome
+    from tirelake.ingest import RunOutcome
+    from tirelake.steps.ingest import IngestSummary
 
 HELP = (
     "Ingest a campaign folder into the lake: validate every run, align the Flat-Trac's clock to the DAQ's, "
@@ -63,7 +64,8 @@ def ingest_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only the one-line summary.")] = False,
 ) -> None:
     from tirelake.cli import fail
-    from tirelake.ingest import IngestParams, ingest_campaign
+    from tirelake.ingest import IngestParams
+    from tirelake.steps.ingest import ingest_campaign
 
     console = Console(stderr=False, soft_wrap=True)
     try:

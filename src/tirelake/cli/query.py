@@ -73,7 +73,7 @@ def query_command(
 
     try:
         root = project_root()
-        lake_dir = resolve_lake(lake or load_params(root).get("ingest", {}).get("lake", "data/lake"), root)
+        lake_dir = resolve_lake(lake or load_params(root)["ingest"]["lake"], root)
         frame = run_query(sql, lake_dir)
     except TirelakeError as exc:
         fail(str(exc), exc.exit_code)

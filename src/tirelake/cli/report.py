@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from tirelake.config import load_params, resolve
-from tirelake.lake.location import resolve_lake
 
 
 def register(app: typer.Typer) -> None:
@@ -37,24 +36,11 @@ def register(app: typer.Typer) -> None:
         """Write <out>/nrms_table.md (the paper's Table 2 and our protocols), <out>/metrics.json
         (for `dvc metrics show`), <out>/figures/*.png and <out>/plots/*.csv (for `dvc plots show`),
         from the training step's <models>/<force>-<method>/ outputs; print the table."""
-        from tirelake.report.step import build_report
         from tirelake.rig.campaign import named_campaign
+        from tirelake.steps.report import ReportParams, report
 
-        params = load_params()
-        report = params.get("report", {})
-        train = params.get("train", {})
-        feat = params.get("featurize", {})
-        n_points = round(float(feat.get("window_deg", 35.0)) / float(feat.get("step_deg", 0.5))) + 1
-        result = build_report(
-            resolve(models or train.get("out", "data/models")),
-            resolve(out or report.get("out", "reports")),
-            resolve_lake(lake or train.get("lake", "data/lake")),
-            champion_protocol=train.get("champion_protocol", "grouped"),
-            n_points=n_points,
-            figure_method=report.get("figure_method", "nn"),
-            calibration_effect_json=resolve(Path(report.get("out", "reports")) / "calibration_effect.json"),
-            campaign=named_campaign(campaign) if campaign else None,
-        )
+        settings = ReportParams.from_params(load_params()).choose(models=models, out=out, lake=lake)
+        result = report(settings, campaign=named_campaign(campaign) if campaign else None)
         if show:
             typer.echo(result.markdown)
         typer.echo(
@@ -84,44 +70,22 @@ def register(app: typer.Typer) -> None:
         from tirelake.cli import fail
         from tirelake.cli.progress import ProgressLine
         from tirelake.errors import TirelakeError
-        from tirelake.features import installation
-        from tirelake.flows.training import revolutions_for
-        from tirelake.lake.scan import scan_table
-        from tirelake.models.fitting import default_workers
         from tirelake.report import calibration_effect
+        from tirelake.steps.calibration_effect import default_target, measure_campaign
 
         params = load_params()
-        train = params.get("train", {})
-        feat = params.get("featurize", {})
-        n_points = round(float(feat.get("window_deg", 35.0)) / float(feat.get("step_deg", 0.5))) + 1
-        target = resolve(
-            out or Path(params.get("report", {}).get("out", "reports")) / "calibration_effect.json"
-        )
+        target = resolve(out) if out else default_target(params)
         try:
-            where = resolve_lake(lake or train.get("lake", "data/lake"))
-            revolutions, name, data_hash = revolutions_for(where, campaign, n_points)
-            installation.register()
-            calibration = scan_table(where, installation.TABLE, campaign=name).collect()
-            methods = [m for m in train.get("methods") or () if m in calibration_effect.METHODS]
-            trained = resolve(models or train.get("out", "data/models"))
-            known = calibration_effect.trained_corrected(trained, revolutions, data_hash, train, methods)
             progress = ProgressLine("calibration-effect")
             try:
-                document = calibration_effect.measure(
-                    revolutions,
-                    calibration,
-                    train,
-                    methods=methods,
-                    workers=default_workers(train.get("workers", 0)),
-                    on_progress=progress,
-                    corrected=known,
+                document = measure_campaign(
+                    params, lake=lake, campaign=campaign, models=models, on_progress=progress
                 )
             finally:
                 progress.close()
         except TirelakeError as exc:
             fail(str(exc), exc.exit_code)
             return
-        document["campaign"] = name
         calibration_effect.write(document, target)
         typer.echo(calibration_effect.markdown(document))
         typer.echo(f"written: {target}")

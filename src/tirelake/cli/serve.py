@@ -1,5 +1,5 @@
 """``tirelake serve`` / ``tirelake stop`` / ``tirelake status``: the local Prefect server, the served
-deployments and the MLflow UI (tirelake.services)."""
+deployments and the MLflow UI (tirelake.flows.services)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def register(app: typer.Typer) -> None:
         and report/local, and the MLflow UI on the store the pipeline writes; wait until each
         answers, print the URLs. Logs: .prefect/logs/; pid files: .prefect/run/; .prefect/env.sh
         holds the variables a shell needs (PREFECT_API_URL, …). Already running services are kept."""
-        from tirelake import services
+        from tirelake.flows import services
 
         s = services.settings(project, prefect_port=prefect_port, mlflow_port=mlflow_port, timeout_s=timeout)
         only = [n for n in services.SERVICES if not (no_mlflow and n == "mlflow")]
@@ -48,14 +48,14 @@ def register(app: typer.Typer) -> None:
     def stop_command(project: Root = None) -> None:
         """Stop exactly the processes `tirelake serve` started, by the process ids in .prefect/run/
         (and what they started themselves: the UI's workers, flow runs in progress)."""
-        from tirelake import services
+        from tirelake.flows import services
 
         services.stop(services.settings(project), echo=typer.echo)
 
     @app.command("status")
     def status_command(project: Root = None) -> None:
         """Per service: is its process running, does it answer its health check (exit 1 if not all)."""
-        from tirelake import services
+        from tirelake.flows import services
 
         s = services.settings(project)
         states = services.status(s)

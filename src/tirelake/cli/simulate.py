@@ -117,38 +117,31 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-        from tirelake.rig.plots import plot_campaign
-        from tirelake.rig.schedule import PRESETS, build_plan
-        from tirelake.rig.simulator import SimulatorConfig, default_campaign, simulate
-        from tirelake.rig.variants import apply_variants, variant
+        from tirelake.rig.simulator import SimulatorConfig
+        from tirelake.steps.simulate import SimulateRequest, n_runs, simulate_campaign
 
         config = _apply_settings(SimulatorConfig(), settings or [])
         if list_params:
             typer.echo(_list_params(config))
             return
-        params = load_params()["simulate"]
-        preset = preset or params["preset"]
-        seed = params["seed"] if seed is None else seed
-        out_dir = resolve(out or params["out"])
-        truth_dir = (
-            resolve(truth) if truth is not None else (resolve(params["truth"]) if out is None else None)
+        request = SimulateRequest.from_params(
+            load_params(),
+            preset=preset,
+            seed=seed,
+            out=out,
+            truth=truth,
+            force=force,
+            config=config,
+            days=days,
+            runs=runs,
+            workers=workers,
+            daq_rate_hz=daq_rate,
+            flattrac_rate_hz=flattrac_rate,
+            encoder_counts_per_rev=encoder_cpr,
+            variants=variants,
+            reglue=reglue,
+            figures=figures,
         )
-        if preset not in PRESETS:
-            raise BadInputError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
-        overrides: dict[str, Any] = {}
-        if daq_rate is not None:
-            overrides["daq_rate_hz"] = daq_rate
-        if flattrac_rate is not None:
-            overrides["flattrac_rate_hz"] = flattrac_rate
-        if encoder_cpr is not None:
-            overrides["encoder_counts_per_rev"] = encoder_cpr
-        for key, value in overrides.items():
-            if value <= 0:
-                raise BadInputError(f"--{key.replace('_', '-')} must be positive (got {value})")
-        for name in variants or ():
-            variant(name)  # an unknown name is refused before anything is simulated
-        campaign = default_campaign(preset, **overrides)
-        n_runs = len(build_plan(apply_variants(variants or (), config, PRESETS[preset])[1]))
         console = Console(stderr=True)
         with Progress(
             "[progress.description]{task.description}",
@@ -158,30 +151,15 @@ def register(app: typer.Typer) -> None:
             console=console,
             transient=True,
         ) as bar:
-            task = bar.add_task(f"simulating {preset}", total=len(runs) if runs else n_runs)
-            result = simulate(
-                preset=preset,
-                seed=seed,
-                out=out_dir,
-                truth=truth_dir,
-                force=force,
-                config=config,
-                campaign=campaign,
-                days=days or None,
-                runs=runs or None,
-                workers=workers,
-                progress=lambda _run: bar.advance(task),
-                variants=tuple(variants or ()),
-                reglue=tuple(reglue or ()),
-            )
+            task = bar.add_task(f"simulating {request.preset}", total=n_runs(request))
+            result, written = simulate_campaign(request, progress=lambda _run: bar.advance(task))
         typer.echo(
             f"simulated {len(result.plan)} runs of campaign {result.campaign.campaign_id} "
             f"({result.n_daq_samples:,} DAQ samples per channel, {result.n_revolutions:,} revolutions) "
-            f"in {result.seconds:.1f} s -> {out_dir}"
-            + (f"; ground truth -> {truth_dir}" if truth_dir else "")
+            f"in {result.seconds:.1f} s -> {request.out}"
+            + (f"; ground truth -> {request.truth}" if request.truth else "")
         )
-        if figures is not None:
-            written = plot_campaign(out_dir, resolve(figures), truth_dir=truth_dir)
+        if written:
             typer.echo(f"figures: {', '.join(str(p) for p in written)}")
 
     @app.command("plot")

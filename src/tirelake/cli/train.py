@@ -57,11 +57,11 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from tirelake.cli.progress import ProgressLine
-        from tirelake.flows.training import train_all
+        from tirelake.steps.train import train_all
 
         params = load_params()
         train = params.get("train", {})
-        lake_dir = resolve_lake(lake or train.get("lake", "data/lake"))
+        lake_dir = resolve_lake(lake or train["lake"])
         forces = targets or train.get("forces") or ["Fx", "Fy", "Fz"]
         chosen = methods or train.get("methods") or ["nn", "rf", "rnn"]
         console = Console(stderr=True)

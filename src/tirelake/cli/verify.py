@@ -34,7 +34,7 @@ def verify_command(
 
     try:
         root = project_root()
-        lake_dir = resolve_lake(lake or load_params(root).get("ingest", {}).get("lake", "data/lake"), root)
+        lake_dir = resolve_lake(lake or load_params(root)["ingest"]["lake"], root)
         if not lake_exists(lake_dir):
             raise BadInputError(f"the lake {lake_dir} does not exist")
         result = verify_lake(lake_dir)

@@ -1,7 +1,7 @@
 """What the features of one run are computed from: plain arrays and values, no files, no lake.
 
 The lake (``signals``, ``forces``, ``runs``, ``campaigns``) or a campaign folder (the rig's files
-read with ``tirelake.rig``) is turned into these by the shell (``tirelake.flows.featurize``, the
+read with ``tirelake.rig``) is turned into these by the shell (``tirelake.steps.featurize``, the
 benchmark, the tests). Everything campaign-specific is carried here — sample rate, counts per
 revolution, sensor range, radius — because other campaigns have other rigs.
 """

@@ -151,4 +151,10 @@ class FeatureParams:
         return cls(**kwargs)
 
 
-__all__ = ["FEATURES_VERSION", "FeatureParams"]
+def window_points(params: dict[str, Any]) -> int:
+    """Values per window and axis for a whole params.yaml (its ``featurize`` section): the one
+    place the window count is computed from the parameters, for every step that reads windows."""
+    return FeatureParams.from_mapping(params.get("featurize")).n_points
+
+
+__all__ = ["FEATURES_VERSION", "FeatureParams", "window_points"]

@@ -3,16 +3,18 @@
 What a lab engineer starts with ``prefect deployment run 'tire-force-pipeline/local' -p campaign=<folder>
 --watch``. The stages are the product's own steps, one subflow run or task run each in the UI:
 
-1. ``pipeline-ingest`` (subflow) — the campaign folder into the lake, with the ingest step's pieces
-   (``open_session`` → ``ingest_run`` per run as a mapped task → ``IngestSession.finish``);
+1. ``ingest-campaign`` (subflow) — the ingest flow of flows/ingest.py as it is: the campaign
+   folder into the lake, one mapped task per run;
 2. ``build-features`` (subflow) — the featurize flow of flows/featurize.py as it is: one mapped
    task per committed run;
-3. ``pipeline-train`` (subflow) — every (force, method) through train-models' task
-   ``train-force-method`` (flows/train.py), under one MLflow parent run per pipeline run; the
-   champion alias of each force is set once more at the end, in this process, over everything
-   registered (fits that finish concurrently on a cluster could otherwise race for it);
-4. ``build-report`` (task of this flow run) — the report step (flows/report.py), restricted to the
-   (force, method) pairs this run trained.
+3. ``train-models`` (subflow) — the training flow of flows/train.py as it is, fanned out to the
+   cluster when there is one: every (force, method) as a task ``train-force-method``, under one
+   MLflow parent run per pipeline run;
+4. ``build-report`` (task of this flow run) — the report task of flows/report.py, restricted to
+   the (force, method) pairs this run trained.
+
+The pipeline writes no stage of its own: each subflow is the flow a person can also run alone
+(its deployment), so the two cannot disagree.
 
 The pipeline's own flow run carries the artifacts a person looks at: ``pipeline-progress`` (a
 progress artifact, advanced stage by stage and run by run), ``ingest-summary`` (one row per run:
@@ -25,7 +27,7 @@ Task runners: the ``task_runner`` parameter
 A flow's task runner is fixed before its run starts, so a per-run choice cannot change the
 pipeline's own. The pipeline therefore hands the runner to its subflows:
 ``stage.with_options(task_runner=DaskTaskRunner(address=...))(...)``, where ``stage`` is
-``pipeline-ingest``, ``build-features`` or ``pipeline-train``.
+``ingest-campaign``, ``build-features`` or ``train-models``.
 
 * not given (or ``default``): ingest and featurize map their per-run tasks onto threads (their
   flows' ``ThreadPoolTaskRunner``), and training runs the (force, method) fits one after another
@@ -52,37 +54,31 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-from uuid import UUID
 
-from prefect import flow, get_run_logger, task
-from prefect.cache_policies import NO_CACHE
-from prefect.futures import as_completed
-from prefect.task_runners import ThreadPoolTaskRunner
-from prefect.utilities.annotations import unmapped
+from prefect import flow, get_run_logger
 
 from tirelake import tracking
 from tirelake.config import load_params, project_root, resolve
 from tirelake.errors import BadInputError
 from tirelake.flows.featurize import build_features
+from tirelake.flows.ingest import SUMMARY_KEY as INGEST_SUMMARY_KEY
+from tirelake.flows.ingest import ingest_campaign_flow
+from tirelake.flows.progress import Progress
 from tirelake.flows.report import NRMS_KEY, report_task
-from tirelake.flows.train import train_task
-from tirelake.flows.training import _train_params, _window_points, revolutions_for
-from tirelake.ingest import IngestParams, RunOutcome, open_session
-from tirelake.ingest.discover import RunJob, open_campaign
-from tirelake.ingest.run import IngestContext, ingest_run, outcome_for_failure
-from tirelake.lake.location import Lake, as_lake, check_reachable, resolve_lake
+from tirelake.flows.train import SUMMARY_KEY as TRAIN_SUMMARY_KEY
+from tirelake.flows.train import train_models
+from tirelake.ingest.discover import open_campaign
+from tirelake.lake.location import Lake, check_reachable, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
+from tirelake.steps.train import train_section
 
 PIPELINE = "tire-force-pipeline"
 PROGRESS_KEY = "pipeline-progress"
-INGEST_SUMMARY_KEY = "ingest-summary"  # the key ingest-campaign publishes too
-TRAIN_SUMMARY_KEY = "train-summary"
 MLFLOW_LINK_KEY = "mlflow-nrms-view"
 NRMS_VIEW = tracking.NRMS_VIEW  # the MLflow experiment-page view: .../runs?viewStateShareKey=nrms
 nrms_view_url = tracking.nrms_view_url
@@ -188,8 +184,8 @@ def check_inputs(
     """Every parameter checked before any work; a ``BadInputError`` says which one is wrong and why."""
     params = params if params is not None else load_params()
     ingest = params.get("ingest", {})
-    train = _train_params(params)
-    campaign_dir = _local_path(str(campaign or ingest.get("campaign", "data/campaigns/demo")), "campaign")
+    train = train_section(params)
+    campaign_dir = _local_path(str(campaign or ingest["campaign"]), "campaign")
     spec, _ = open_campaign(campaign_dir)  # the ingest's own messages: missing folder, no campaign.yaml…
     area = params["flows"]  # the flows' own lake, models and reports: never what DVC versions
     lake_dir = resolve_lake(str(lake or area["lake"]))
@@ -211,29 +207,6 @@ def check_inputs(
     return PipelineInputs(
         campaign_dir.resolve(), spec.campaign_id, lake_dir, force_names, method_names, runner, out, models
     )
-
-
-# ------------------------------------------------------------------------------------- progress
-
-
-@dataclass(frozen=True)
-class Progress:
-    """A span of the pipeline's progress artifact that one stage advances."""
-
-    artifact_id: str | None
-    start: float = 0.0
-    end: float = 100.0
-
-    def at(self, fraction: float) -> None:
-        if not self.artifact_id:
-            return
-        from prefect.artifacts import update_progress_artifact
-
-        share = min(max(float(fraction), 0.0), 1.0)
-        with contextlib.suppress(Exception):  # progress is for people: never fail a run on it
-            update_progress_artifact(
-                artifact_id=UUID(self.artifact_id), progress=self.start + (self.end - self.start) * share
-            )
 
 
 # ------------------------------------------------------------------------------------- Dask
@@ -277,173 +250,11 @@ def check_scheduler(address: str, timeout_s: float = 10.0) -> dict[str, int]:
     return {worker: int(meta.get("nthreads", 1)) for worker, meta in info.get("workers", {}).items()}
 
 
-# ------------------------------------------------------------------------------------- stages
-
-
-@task(name="ingest-run", cache_policy=NO_CACHE, task_run_name="ingest-{job.run_id}", retries=0)
-def ingest_job_task(job: RunJob, ctx: IngestContext) -> RunOutcome:
-    """One run into the lake, in whichever process the runner picks (the session's lock stays in the flow).
-
-    The same as ``IngestSession.run``: an internal error becomes a 'failed' outcome, the other runs go on.
-    """
-    started = time.perf_counter()
-    try:
-        return ingest_run(job, ctx)
-    except Exception as exc:
-        return outcome_for_failure(job, exc, time.perf_counter() - started)
-
-
-@flow(
-    name="pipeline-ingest",
-    description="The pipeline's ingest: a campaign folder into the lake, one task per run.",
-    task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 1),
-    log_prints=False,
-)
-def ingest_stage(
-    campaign: str,
-    lake: str,
-    progress_id: str | None = None,
-    progress_span: tuple[float, float] = (0.0, 100.0),
-) -> dict[str, Any]:
-    """Ingest ``campaign`` into ``lake`` (params.yaml's ``ingest`` knobs); the summary as a dict."""
-    logger = get_run_logger()
-    progress = Progress(progress_id, *progress_span)
-    section = load_params().get("ingest", {})
-    session = open_session(Path(campaign), as_lake(lake), IngestParams.from_mapping(section))
-    outcomes: list[RunOutcome] = []
-    try:
-        jobs = session.jobs
-        logger.info(
-            "campaign %s: %d runs from %s into %s", session.ctx.spec.campaign_id, len(jobs), campaign, lake
-        )
-        # The context (lake, spec, knobs) is what a run needs; the session, with its lock, stays here.
-        # (Not `quote`d: a quoted argument reaches a Dask worker as a bare tuple.)
-        futures = ingest_job_task.map(jobs, ctx=unmapped(session.ctx))
-        for future in as_completed(futures):
-            outcomes.append(future.result())
-            progress.at(len(outcomes) / max(len(jobs), 1))
-    finally:
-        summary = session.finish(outcomes)
-    logger.info(summary.headline())
-    for problem in summary.problems():
-        logger.warning("%s/%s %s: %s", problem.day, problem.run, problem.action, problem.reason)
-    if summary.exit_code:
-        raise RuntimeError(f"{summary.headline()}: some runs failed with an internal error (see the summary)")
-    return {**summary.to_dict(), "headline": summary.headline()}
-
-
 def publish_nrms_view(experiment_id: str) -> None:
     """The experiment's 'nrms' view and kind (``tracking.describe_experiment``; kept for callers)."""
     from mlflow.tracking import MlflowClient
 
     tracking.describe_experiment(MlflowClient(), experiment_id)
-
-
-@flow(
-    name="pipeline-train",
-    description="The pipeline's training: every (force, method) under every protocol, one MLflow parent run.",
-    log_prints=False,
-)
-def train_stage(
-    lake: str,
-    campaign: str,
-    forces: list[str],
-    methods: list[str],
-    models: str,
-    fan_out: bool = False,
-    pipeline_run: str = "",
-    progress_id: str | None = None,
-    progress_span: tuple[float, float] = (0.0, 100.0),
-) -> dict[str, Any]:
-    """Train ``forces`` × ``methods`` on the campaign's revolutions into ``models``
-    (``<force>-<method>/`` folders); with ``fan_out``, each fit is a task
-    submitted to this flow's runner (a Dask cluster), otherwise they run one after another here."""
-    from prefect.artifacts import create_table_artifact
-    from prefect.runtime import flow_run
-
-    logger = get_run_logger()
-    progress = Progress(progress_id, *progress_span)
-    params = load_params()
-    train = _train_params(params)
-    lake_dir = as_lake(lake)
-    _, campaign, data_hash = revolutions_for(lake_dir, campaign, _window_points(params))
-    tracking.setup(train.get("mlflow_uri"))
-    experiment_id = tracking.ensure_experiment(campaign)  # once, here, before any fan-out (view included)
-    session = f"{campaign}:{data_hash}"
-    tags = {
-        "campaign": campaign,
-        "git_commit": tracking.git_commit(),
-        "data_hash": data_hash,
-        "prefect_flow_run": pipeline_run or str(flow_run.get_id() or ""),
-        "task_runner": "dask" if fan_out else "in-process",
-    }
-    parent = tracking.new_parent(
-        experiment_id, session, tags, f"{PIPELINE} {flow_run.get_name() or ''}".strip()
-    )
-    pairs = [(f, m) for f in forces for m in methods]
-    done: dict[tuple[str, str], dict[str, Any]] = {}
-    failed = False
-    try:
-        if fan_out:
-            futures = []
-            for force, method in pairs:
-                futures.append(
-                    train_task.with_options(task_run_name=f"train-{force}-{method}").submit(
-                        str(lake_dir),
-                        force,
-                        method,
-                        campaign,
-                        parent,
-                        workers=1,
-                        watched_run=pipeline_run,
-                        out=models,
-                    )
-                )
-            pair_of = {future.task_run_id: pair for future, pair in zip(futures, pairs, strict=True)}
-            errors: list[BaseException] = []
-            for finished, future in enumerate(as_completed(futures), start=1):
-                try:
-                    done[pair_of[future.task_run_id]] = future.result()
-                except Exception as exc:  # wait for the others, then fail
-                    errors.append(exc)
-                    logger.error("%s-%s failed: %s", *pair_of[future.task_run_id], exc)
-                progress.at(finished / len(pairs))
-            if errors:
-                raise errors[0]
-        else:
-            for force, method in pairs:
-                done[(force, method)] = train_task.with_options(task_run_name=f"train-{force}-{method}")(
-                    str(lake_dir), force, method, campaign, parent, watched_run=pipeline_run, out=models
-                )
-                progress.at(len(done) / len(pairs))
-    except BaseException:
-        failed = True
-        raise
-    finally:
-        tracking.finish(parent, failed=failed)
-    protocols = list(train.get("protocols") or ["grouped"])
-    protocol = train.get("champion_protocol", "grouped")
-    protocol = protocol if protocol in protocols else protocols[0]
-    champions = {force: tracking.set_champion(force, session, protocol) for force in forces}
-    rows = [done[p] for p in pairs]
-    create_table_artifact(
-        key=TRAIN_SUMMARY_KEY,
-        table=[{k: v for k, v in r.items() if k != "champion"} for r in rows],
-        description=f"{campaign}: NRMS (%) per protocol, training seconds, data size",
-    )
-    for force, champion in champions.items():
-        if champion:
-            logger.info(
-                "%s champion (%s protocol): %s, NRMS %.2f %%", force, protocol, champion[1], champion[2]
-            )
-    return {
-        "campaign": campaign,
-        "experiment_id": experiment_id,
-        "parent_run_id": parent,
-        "session": session,
-        "rows": rows,
-        "champions": {f: list(c) if c else None for f, c in champions.items()},
-    }
 
 
 # ------------------------------------------------------------------------------------- the pipeline
@@ -511,21 +322,21 @@ def tire_force_pipeline(
             def staged(stage: Any) -> Any:
                 return stage.with_options(task_runner=runner) if runner is not None else stage
 
-            ingest = staged(ingest_stage)(
+            ingest = staged(ingest_campaign_flow)(
                 str(inputs.campaign_dir), str(inputs.lake), progress_id=progress_id, progress_span=SPAN_INGEST
             )
-            create_table_artifact(
+            create_table_artifact(  # on the pipeline's own run too: the page a person opens
                 key=INGEST_SUMMARY_KEY, table=ingest["runs"], description=ingest["headline"]
             )
             overall.at(SPAN_INGEST[1] / 100)
             features = staged(build_features)(lake=str(inputs.lake), campaign=inputs.campaign_id)
             overall.at(SPAN_FEATURES[1] / 100)
-            training = staged(train_stage)(
+            training = staged(train_models)(
                 str(inputs.lake),
                 inputs.campaign_id,
                 inputs.forces,
                 inputs.methods,
-                str(inputs.models),
+                models=str(inputs.models),
                 fan_out=runner is not None,
                 pipeline_run=str(flow_run.get_id() or ""),
                 progress_id=progress_id,
@@ -590,10 +401,8 @@ __all__ = [
     "check_inputs",
     "check_scheduler",
     "dask_scheduler",
-    "ingest_stage",
     "nrms_view_url",
     "parse_task_runner",
     "publish_nrms_view",
     "tire_force_pipeline",
-    "train_stage",
 ]

@@ -1,28 +1,37 @@
-"""The Prefect flow ``train-models``: the training step (flows/training.py) as tasks, one parent
-MLflow run per flow run, the summary as a table artifact.
+"""The Prefect flow ``train-models``: the training step (``tirelake.steps.train``) as one task per
+(force, method), under one parent MLflow run per flow run, the summary as a table artifact.
 
-The (force, method) tasks run one after another in the flow's process, each with its fits side
-by side in a ``FitPool`` (params.yaml ``train.workers``; 0 = one per core), and each logs its
-progress (fit i of n, elapsed, left) through the run's logger every ten seconds, so the UI's log
-tab and ``prefect deployment run … --watch`` follow it. Fanning the tasks out to a Dask cluster
-is the way to use more machines (one fit at a time per task there: ``workers=1``).
+Alone (the ``train-models/local`` deployment) and as the pipeline's training subflow it is the
+same flow. The (force, method) tasks run one after another in the flow's process, each with its
+fits side by side in a ``FitPool`` (params.yaml ``train.workers``; 0 = one per core), and each logs
+its progress (fit i of n, elapsed, left) through the run's logger every ten seconds, so the UI's
+log tab and ``prefect deployment run … --watch`` follow it. With ``fan_out`` each task is
+submitted to the flow's task runner instead (the pipeline gives it a Dask cluster: more
+machines, one fit at a time per task there: ``workers=1``), and the champion alias of each force
+is set once more at the end, in this process, over everything registered (fits that finish
+concurrently on a cluster could otherwise race for it).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from prefect import flow, task
+from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
+from prefect.futures import as_completed
 
 from tirelake import tracking
 from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
-from tirelake.flows.training import _train_params, _window_points, revolutions_for, train_force_method
+from tirelake.features.params import window_points
+from tirelake.flows.progress import Progress
 from tirelake.lake.location import as_lake, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
 from tirelake.models.fitting import FitPool, FitProgress, default_workers, every
+from tirelake.steps.train import revolutions_for, train_force_method, train_section
+
+SUMMARY_KEY = "train-summary"
 
 
 @task(name="train-force-method", cache_policy=NO_CACHE)
@@ -42,14 +51,13 @@ def train_task(
     the logs of the run it started only, not of its subflows (Prefect's FlowRunSubscriber)."""
     from uuid import UUID
 
-    from prefect import get_run_logger
     from prefect.logging.loggers import flow_run_logger
 
     loggers = [get_run_logger()]
     if watched_run:
         loggers.append(flow_run_logger(flow_run_id=UUID(watched_run)))
     params = load_params()
-    train = _train_params(params)
+    train = train_section(params)
     count = default_workers(train.get("workers", 0) if workers is None else workers)
     out_root = resolve(out) if out else resolve(params["flows"]["models"]) / campaign
 
@@ -93,60 +101,116 @@ def _registered_row(registered: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-@flow(name="train-models", log_prints=True)
+@flow(
+    name="train-models",
+    description="Every (force, method) under every protocol, one MLflow parent run, the models registered.",
+    log_prints=True,
+)
 def train_models(
     lake: str | None = None,
     campaign: str | None = None,
     forces: list[str] | None = None,
     methods: list[str] | None = None,
-) -> list[dict[str, Any]]:
-    """Train every (force, method) of params.yaml's `train` section under every protocol, in MLflow,
-    from ``lake`` (default ``flows.lake``) into ``<flows.models>/<campaign id>/`` (the flows' own
-    area: never the lake and models DVC versions)."""
-    from prefect.artifacts import create_progress_artifact, create_table_artifact, update_progress_artifact
+    models: str | None = None,
+    fan_out: bool = False,
+    pipeline_run: str = "",
+    progress_id: str | None = None,
+    progress_span: tuple[float, float] = (0.0, 100.0),
+) -> dict[str, Any]:
+    """Train ``forces`` × ``methods`` (default params.yaml ``train.forces`` / ``train.methods``) under
+    every protocol, in MLflow, from ``lake`` (default ``flows.lake``) into ``models`` (default
+    ``<flows.models>/<campaign id>/``: the flows' own area, never what DVC versions). ``fan_out``:
+    each (force, method) a task of the flow's task runner (see the module). ``pipeline_run``,
+    ``progress_id``, ``progress_span``: the calling pipeline's run, whose log and progress
+    artifact follow the training."""
+    from prefect.artifacts import create_table_artifact
     from prefect.runtime import flow_run
 
+    logger = get_run_logger()
     params = load_params()
-    train = _train_params(params)
-    lake_dir = resolve_lake(lake or params["flows"]["lake"])
+    train = train_section(params)
+    lake_dir = as_lake(lake) if lake else resolve_lake(params["flows"]["lake"])
     forces = list(forces or train.get("forces") or FORCES)
     methods = list(methods or train.get("methods") or ["nn", "rf", "rnn"])
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise BadInputError(f"unknown method(s) {', '.join(bad)}")
-    _, campaign, data_hash = revolutions_for(lake_dir, campaign, _window_points(params))
+    _, campaign, data_hash = revolutions_for(lake_dir, campaign, window_points(params))
+    out = models or str(resolve(params["flows"]["models"]) / campaign)
+    progress = Progress.of(progress_id, progress_span, "train-models: (force, method) pairs done")
     tracking.setup(train.get("mlflow_uri"))
-    experiment_id = tracking.ensure_experiment(campaign)
+    experiment_id = tracking.ensure_experiment(campaign)  # once, here, before any fan-out (view included)
     session = f"{campaign}:{data_hash}"
+    this_run = str(flow_run.get_id() or "")
     tags = {
         "campaign": campaign,
         "git_commit": tracking.git_commit(),
         "data_hash": data_hash,
-        "prefect_flow_run": str(flow_run.get_id() or ""),
+        "prefect_flow_run": pipeline_run or this_run,
+        "task_runner": "dask" if fan_out else "in-process",
     }
+    caller = "tire-force-pipeline" if pipeline_run else "train-models"
     parent = tracking.new_parent(
-        experiment_id, session, tags, f"train-models {flow_run.get_name() or ''}".strip()
+        experiment_id, session, tags, f"{caller} {flow_run.get_name() or ''}".strip()
     )
-    progress = create_progress_artifact(progress=0.0, description="train-models: (force, method) pairs done")
-    rows: list[dict[str, Any]] = []
-    total = len(forces) * len(methods)
+    watched = pipeline_run or this_run
+    pairs = [(f, m) for f in forces for m in methods]
+    done: dict[tuple[str, str], dict[str, Any]] = {}
     failed = False
     try:
-        for force in forces:
-            for method in methods:
-                rows.append(train_task(str(lake_dir), force, method, campaign, parent))
-                update_progress_artifact(artifact_id=progress, progress=100.0 * len(rows) / total)
+        if fan_out:
+            futures = [
+                train_task.with_options(task_run_name=f"train-{force}-{method}").submit(
+                    str(lake_dir), force, method, campaign, parent, workers=1, watched_run=watched, out=out
+                )
+                for force, method in pairs
+            ]
+            pair_of = {future.task_run_id: pair for future, pair in zip(futures, pairs, strict=True)}
+            errors: list[BaseException] = []
+            for finished, future in enumerate(as_completed(futures), start=1):
+                try:
+                    done[pair_of[future.task_run_id]] = future.result()
+                except Exception as exc:  # wait for the others, then fail
+                    errors.append(exc)
+                    logger.error("%s-%s failed: %s", *pair_of[future.task_run_id], exc)
+                progress.at(finished / len(pairs))
+            if errors:
+                raise errors[0]
+        else:
+            for force, method in pairs:
+                done[(force, method)] = train_task.with_options(task_run_name=f"train-{force}-{method}")(
+                    str(lake_dir), force, method, campaign, parent, watched_run=watched, out=out
+                )
+                progress.at(len(done) / len(pairs))
     except BaseException:
         failed = True
         raise
     finally:
         tracking.finish(parent, failed=failed)
+    protocols = list(train.get("protocols") or ["grouped"])
+    protocol = train.get("champion_protocol", "grouped")
+    protocol = protocol if protocol in protocols else protocols[0]
+    champions = {force: tracking.set_champion(force, session, protocol) for force in forces}
+    rows = [done[p] for p in pairs]
     create_table_artifact(
-        key="train-summary",
+        key=SUMMARY_KEY,
         table=[{k: v for k, v in r.items() if k != "champion"} for r in rows],
         description=f"{campaign}: NRMS (%) per protocol, training seconds, data size",
     )
-    return rows
+    for force, champion in champions.items():
+        if champion:
+            logger.info(
+                "%s champion (%s protocol): %s, NRMS %.2f %%", force, protocol, champion[1], champion[2]
+            )
+    return {
+        "campaign": campaign,
+        "experiment_id": experiment_id,
+        "parent_run_id": parent,
+        "session": session,
+        "models": out,
+        "rows": rows,
+        "champions": {f: list(c) if c else None for f, c in champions.items()},
+    }
 
 
-__all__ = ["train_models", "train_task"]
+__all__ = ["SUMMARY_KEY", "train_models", "train_task"]

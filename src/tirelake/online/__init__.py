@@ -15,7 +15,8 @@ exports logged)::
     stream.finish()
 
 ``export_models`` writes the models to ONNX with their scaling in the graph;
-``tirelake.flows.estimate`` is the shell (files in and out, the ``estimate-forces`` flow).
+``tirelake.steps.estimate`` is the shell (files in and out), ``tirelake.flows.estimate`` its flow
+``estimate-forces``.
 """
 
 from tirelake.online.config import FILTER_MODES, StreamConfig

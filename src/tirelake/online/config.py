@@ -33,7 +33,7 @@ class StreamConfig:
       Butterworth over a bounded segment around each patch, so the windows equal the batch ones;
       it costs the filter's margin of look-ahead (docs/online.md gives the numbers).
       ``"causal"`` filters forwards only, with no look-ahead, and needs a model trained on
-      causally filtered windows (``tirelake.online.training``).
+      causally filtered windows (``tirelake.steps.online_table``).
     * ``estimate_flagged``: by default a flagged revolution carries no force (NaN), so a consumer
       that ignores the flags still never reads a wrong number; True computes it anyway (diagnostics).
     * ``recalibrate_after``: this many passages in a row without a patch re-run the phase search on

@@ -583,13 +583,13 @@ def status(s: Settings, only: Iterable[str] | None = None) -> list[Status]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m tirelake.services start|stop|status`` (the CLI's ``tirelake serve`` is the same)."""
+    """``python -m tirelake.flows.services start|stop|status`` (the CLI's ``tirelake serve`` is the same)."""
     import argparse
 
     from tirelake.config import quiet_telemetry
 
     quiet_telemetry()
-    parser = argparse.ArgumentParser(prog="python -m tirelake.services")
+    parser = argparse.ArgumentParser(prog="python -m tirelake.flows.services")
     parser.add_argument("action", choices=("start", "stop", "status"))
     parser.add_argument("--prefect-port", type=int)
     parser.add_argument("--mlflow-port", type=int)

@@ -35,6 +35,7 @@ import polars as pl
 from tirelake import tracking
 from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
+from tirelake.features.params import window_points
 from tirelake.lake import store
 from tirelake.lake.location import Lake, S3Lake, as_lake
 from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, make_estimator
@@ -62,7 +63,8 @@ class TrainResult:
     registered: RegisteredRole | None = field(default=None, repr=False)
 
 
-def _train_params(params: dict[str, Any] | None = None) -> dict[str, Any]:
+def train_section(params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """params.yaml's ``train`` section (the embedded defaults under it)."""
     return (params or load_params()).get("train", {})
 
 
@@ -137,12 +139,7 @@ def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> st
     return campaign
 
 
-def _window_points(params: dict[str, Any]) -> int:
-    feat = params.get("featurize", {})
-    return round(float(feat.get("window_deg", 35.0)) / float(feat.get("step_deg", 0.5))) + 1
-
-
-def _protocol_options(train: dict[str, Any]) -> dict[str, dict[str, Any]]:
+def protocol_options(train: dict[str, Any]) -> dict[str, dict[str, Any]]:
     seed = int(train.get("random_state", 0))
     k = int(train.get("n_splits", 10))
     return {
@@ -153,7 +150,7 @@ def _protocol_options(train: dict[str, Any]) -> dict[str, dict[str, Any]]:
     }
 
 
-def _registered_options(train: dict[str, Any]) -> dict[str, Any]:
+def registered_options(train: dict[str, Any]) -> dict[str, Any]:
     """params.yaml's ``train.registered``: what the registered models learn from, and their trust."""
     section = dict(train.get("registered") or {})
     maneuvers = section.pop("maneuvers", "all")
@@ -215,7 +212,7 @@ def submit_force_method(
 ) -> PendingTraining:
     """Build one (force, method)'s datasets and queue every fit of both roles in ``pool``."""
     started = time.perf_counter()
-    train = _train_params(params)
+    train = train_section(params)
     if force not in FORCES:
         raise BadInputError(f"unknown force {force!r}: choose one of {', '.join(FORCES)}")
     frame, campaign, data_hash = table
@@ -224,8 +221,8 @@ def submit_force_method(
     dataset = dataset_for(frame, force, method, **layout)
     estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
     protocols = tuple(train.get("protocols") or PROTOCOLS)
-    pending = submit_protocols(dataset, estimator, protocols, _protocol_options(train), pool)
-    options = _registered_options(train)
+    pending = submit_protocols(dataset, estimator, protocols, protocol_options(train), pool)
+    options = registered_options(train)
     whole = dataset_for(frame, force, method, maneuvers=options["maneuvers"], **layout)
     role = submit_registered(
         whole,
@@ -253,12 +250,12 @@ def finish_force_method(
 ) -> TrainResult:
     """Wait for one (force, method)'s fits; write its outputs; log and register it in MLflow."""
     all_params = params or load_params()
-    train = _train_params(all_params)
+    train = train_section(all_params)
     force, method, dataset, whole = pending.force, pending.method, pending.dataset, pending.whole
     results = {name: p.result() for name, p in pending.protocols.items()}
     role = pending.role.result()
     model = role.model
-    out_dir = (out_root or resolve(train.get("out", "data/models"))) / f"{force}-{method}"
+    out_dir = (out_root or resolve(train["out"])) / f"{force}-{method}"
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = _summary(
         force, method, pending.campaign, pending.data_hash, dataset, pending.estimator, results
@@ -291,7 +288,7 @@ def train_force_method(
 ) -> TrainResult:
     """Train and evaluate one (force, method); write its outputs; log and register it in MLflow."""
     all_params = params or load_params()
-    table = table or revolutions_for(lake, campaign, _window_points(all_params))
+    table = table or revolutions_for(lake, campaign, window_points(all_params))
     pending = submit_force_method(force, method, table, all_params, pool)
     return finish_force_method(
         pending, out_root=out_root, params=all_params, track=track, parent_run_id=parent_run_id
@@ -362,7 +359,7 @@ def _track(
 
     role = result.registered
     assert role is not None
-    train = _train_params(all_params)
+    train = train_section(all_params)
     tracking.setup(train.get("mlflow_uri"))
     experiment_id = tracking.ensure_experiment(result.campaign)
     session = f"{result.campaign}:{data_hash}"
@@ -504,8 +501,8 @@ def train_all(
     The outputs are the same for any number of workers (``models.fitting``).
     """
     all_params = params or load_params()
-    train = _train_params(all_params)
-    table = revolutions_for(lake, campaign, _window_points(all_params))
+    train = train_section(all_params)
+    table = revolutions_for(lake, campaign, window_points(all_params))
     count = default_workers(train.get("workers", 0) if workers is None else workers)
     out: list[TrainResult] = []
     with FitPool(count, on_progress) as pool:

@@ -1,5 +1,9 @@
 """The report step: read the training outputs (and the lake for conditions), write ``reports/``.
 
+What ``tirelake report`` (and so the DVC stage ``report``) and the Prefect flow ``report`` call:
+``ReportParams.from_params`` resolves the defaults once (the CLI's from ``train.out`` /
+``report.out``, the flows' from their own area ``flows``), ``build_report`` writes.
+
 Outputs (what the DVC stage ``report`` declares):
 
 * ``nrms_table.md`` — the paper's Table 2 shape with our protocols and the paper's numbers;
@@ -11,13 +15,18 @@ Outputs (what the DVC stage ``report`` declares):
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import polars as pl
 
+from tirelake.config import load_params, resolve
 from tirelake.errors import BadInputError
-from tirelake.lake.location import Lake, S3Lake
+from tirelake.features.params import window_points
+from tirelake.lake.location import Lake, S3Lake, resolve_lake
 from tirelake.report import calibration_effect, figures, installations
 from tirelake.report.table import Row, champions, load_rows, markdown, metrics_document
 
@@ -29,6 +38,54 @@ class Report:
     metrics_path: Path
     figures: list[Path]
     plots: list[Path]
+
+
+@dataclass(frozen=True)
+class ReportParams:
+    """Everything a report reads, resolved once from params.yaml (paths absolute)."""
+
+    models: Path  # the training outputs: <models>/<force>-<method>/
+    out: Path  # the report's folder (the flows: the folder of the campaigns' reports)
+    lake: Lake  # for the test conditions in the figures and the sensor's installations
+    champion_protocol: str
+    n_points: int  # values per window and axis (featurize's window / step + 1)
+    figure_method: str
+    calibration_effect_json: Path | None
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any] | None = None, *, flows: bool = False) -> ReportParams:
+        """The DVC stage's and the CLI's defaults (``train.out``, ``report.out``, ``train.lake``),
+        or with ``flows`` the Prefect flows' own area (``flows``: never what DVC versions; each
+        campaign's report goes to ``<flows.reports>/<campaign id>/``)."""
+        params = params if params is not None else load_params()
+        train, report = params["train"], params["report"]
+        area = (
+            params["flows"]
+            if flows
+            else {"models": train["out"], "reports": report["out"], "lake": train["lake"]}
+        )
+        return cls(
+            models=resolve(area["models"]),
+            out=resolve(area["reports"]),
+            lake=resolve_lake(area["lake"]),
+            champion_protocol=train["champion_protocol"],
+            n_points=window_points(params),
+            figure_method=report["figure_method"],
+            calibration_effect_json=None
+            if flows
+            else resolve(Path(report["out"]) / "calibration_effect.json"),
+        )
+
+    def choose(
+        self, *, models: Path | None = None, out: Path | None = None, lake: str | None = None
+    ) -> ReportParams:
+        """The same with a caller's folders where given (made absolute against the project)."""
+        return replace(
+            self,
+            models=resolve(models) if models else self.models,
+            out=resolve(out) if out else self.out,
+            lake=resolve_lake(lake) if lake else self.lake,
+        )
 
 
 def _revolutions(lake: Lake | None, campaign: str, n_points: int) -> pl.DataFrame | None:
@@ -75,8 +132,8 @@ def build_report(
     out_dir: Path,
     lake: Lake | None = None,
     *,
-    champion_protocol: str = "grouped",
-    n_points: int = 71,
+    champion_protocol: str,
+    n_points: int,
     figure_method: str = "nn",
     calibration_effect_json: Path | None = None,
     campaign: str | None = None,
@@ -178,3 +235,113 @@ def build_report(
     pl.DataFrame(by_method_rows).write_csv(path)
     plots.append(path)
     return Report(text, table_path, metrics_path, written, plots)
+
+
+def report(settings: ReportParams, campaign: str | None = None) -> Report:
+    """``build_report`` of the settings' models into their ``out`` (the DVC stage's report)."""
+    return build_report(
+        settings.models,
+        settings.out,
+        settings.lake,
+        champion_protocol=settings.champion_protocol,
+        n_points=settings.n_points,
+        figure_method=settings.figure_method,
+        calibration_effect_json=settings.calibration_effect_json,
+        campaign=campaign,
+    )
+
+
+def report_pairs(
+    settings: ReportParams,
+    forces: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
+    out: Path | None = None,
+) -> Report:
+    """The report of the (force, method) pairs a run trained (all of ``settings.models`` when
+    neither is given) into ``out`` (default ``<settings.out>/<campaign id>``).
+
+    The models folder may also hold (force, method) outputs of an earlier, wider training, which a
+    report of this run must not mix in: the selection is a temporary folder of links to the chosen
+    ``<force>-<method>/`` folders, so ``build_report`` reads exactly those.
+    """
+    with tempfile.TemporaryDirectory(prefix="tirelake-report-") as scratch:
+        source = settings.models
+        if forces or methods:
+            source = select_models(source, wanted_pairs(source, forces, methods), Path(scratch) / "m")
+        target = out or settings.out / campaign_rows(source)[1]
+        return build_report(
+            source,
+            target,
+            settings.lake,
+            champion_protocol=settings.champion_protocol,
+            n_points=settings.n_points,
+            figure_method=settings.figure_method,
+            calibration_effect_json=settings.calibration_effect_json,
+        )
+
+
+def select_models(models: Path, pairs: Sequence[tuple[str, str]], into: Path) -> Path:
+    """A folder of links to the ``<force>-<method>/`` outputs of ``pairs`` (each must exist)."""
+    into.mkdir(parents=True, exist_ok=True)
+    missing = [f"{f}-{m}" for f, m in pairs if not (models / f"{f}-{m}" / "metrics.json").is_file()]
+    if missing:
+        raise BadInputError(
+            f"{models}: no training output for {', '.join(missing)}; train it first "
+            "(`tirelake train` or the train-models flow)"
+        )
+    for force, method in pairs:
+        (into / f"{force}-{method}").symlink_to((models / f"{force}-{method}").resolve())
+    return into
+
+
+def wanted_pairs(
+    models: Path, forces: Sequence[str] | None, methods: Sequence[str] | None
+) -> list[tuple[str, str]]:
+    """The (force, method) pairs a restricted report covers.
+
+    Both given: every combination (each must have been trained). One given: the trained pairs
+    of those forces (or methods).
+    """
+    if forces and methods:
+        return [(f, m) for f in forces for m in methods]
+    pairs = [
+        (r.force, r.method)
+        for r in load_rows(models)
+        if (not forces or r.force in forces) and (not methods or r.method in methods)
+    ]
+    if not pairs:
+        raise BadInputError(
+            f"{models}: no training output for forces {list(forces or [])} / methods {list(methods or [])}"
+        )
+    return pairs
+
+
+def campaign_models(campaign: str | None, params: dict[str, Any] | None = None) -> Path:
+    """The flows' training outputs of ``campaign`` (an id or a campaign folder), or of the only
+    campaign they hold: ``<flows.models>/<campaign id>/``."""
+    from tirelake.rig.campaign import named_campaign
+
+    params = params if params is not None else load_params()
+    root = resolve(params["flows"]["models"])
+    if campaign:
+        return root / named_campaign(campaign)
+    found = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    if len(found) != 1:
+        raise BadInputError(
+            f"{root}: the flows' training outputs hold {', '.join(found) or 'no campaign yet'}; "
+            "name one with -p campaign=… (or -p models=…)"
+        )
+    return root / found[0]
+
+
+__all__ = [
+    "Report",
+    "ReportParams",
+    "build_report",
+    "campaign_models",
+    "campaign_rows",
+    "report",
+    "report_pairs",
+    "select_models",
+    "wanted_pairs",
+]

@@ -6,10 +6,10 @@ saves the filter's look-ahead — sees other windows (the Butterworth's phase de
 skews the patch's edges), and a model must learn from those. This module replays the lake's runs
 through the streaming estimator and returns a table in the ``revolutions`` schema's terms (keys,
 maneuver, windows, labels from the lake's clock-aligned Flat-Trac forces, flags, ``usable``), which
-``tirelake.flows.training.train_force_method(…, table=online_table(…))`` trains on like any other:
+``tirelake.steps.train.train_force_method(…, table=online_table(…))`` trains on like any other:
 
-    from tirelake.flows.training import train_force_method
-    from tirelake.online.training import online_table
+    from tirelake.steps.train import train_force_method
+    from tirelake.steps.online_table import online_table
 
     table = online_table(lake, campaign, filter="causal")
     train_force_method(lake, "Fz", "nn", table=table)   # registered as tire-fz, like a batch model
@@ -66,7 +66,7 @@ def online_table(
     ``usable``, ``ax_win``/``ay_win``/``az_win``, ``fx_n``/``fy_n``/``fz_n``); ``usable`` also
     requires a label, as in the batch table.
     """
-    from tirelake.flows.featurize import lake_campaigns, load_run, plan_runs
+    from tirelake.steps.featurize import lake_campaigns, load_run, plan_runs
 
     campaigns = lake_campaigns(lake)
     campaign = campaign or (campaigns[0] if len(campaigns) == 1 else None)

@@ -1,8 +1,9 @@
 """The ingest step: a campaign folder into the lake, run by run, on all cores.
 
-``ingest_campaign`` is what the CLI (and so a DVC stage) calls; the Prefect flow calls the same
-pieces (``open_session``, ``IngestSession.run``, ``IngestSession.finish``) with the per-run work as
-a mapped task. No step's logic is written twice.
+``ingest_campaign`` is what the CLI (and so the DVC stage ``ingest``), the Prefect flow
+``ingest-campaign`` and the pipeline's ingest call; the flow hands it a ``RunMap`` that runs
+``ingest_job`` per run as a mapped task. The validation, clock alignment and writing of one run
+are ``tirelake.ingest`` (the core); this module is the session around them.
 
 A session holds the lake's lock for its campaign for its whole life, cleans up what an
 interrupted ingest of that campaign left (temporary files, partitions no commit record covers),
@@ -14,11 +15,9 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import time
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +45,7 @@ from tirelake.lake import store
 from tirelake.lake.location import Lake, as_lake
 from tirelake.lake.schemas import CAMPAIGNS, INGESTED, UNLABELLED, conform
 from tirelake.rig.campaign import CampaignSpec
+from tirelake.steps import RunMap, in_threads
 
 ACTIONS = (
     ACTION_INGESTED,
@@ -159,11 +159,7 @@ class IngestSession:
 
     def run(self, job: RunJob) -> RunOutcome:
         """One run; an internal error becomes a 'failed' outcome instead of stopping the others."""
-        started = time.perf_counter()
-        try:
-            return ingest_run(job, self.ctx)
-        except Exception as exc:
-            return outcome_for_failure(job, exc, time.perf_counter() - started)
+        return ingest_job(job, self.ctx)
 
     def finish(self, outcomes: list[RunOutcome]) -> IngestSummary:
         self._stack.close()
@@ -205,35 +201,46 @@ def open_session(
     return IngestSession(scan, ctx, stack, repaired, damage)
 
 
+def ingest_job(job: RunJob, ctx: IngestContext) -> RunOutcome:
+    """One run into the lake, in whichever thread or process a ``RunMap`` picks (the session and
+    its lock stay with the caller; ``ctx`` pickles). An internal error becomes a 'failed' outcome:
+    one bad run never stops the others."""
+    started = time.perf_counter()
+    try:
+        return ingest_run(job, ctx)
+    except Exception as exc:
+        return outcome_for_failure(job, exc, time.perf_counter() - started)
+
+
 def ingest_campaign(
     campaign_dir: str | Path,
     lake: str | Lake,
     params: IngestParams | None = None,
     *,
     workers: int | None = None,
+    on_start: Callable[[IngestSession], None] | None = None,
     on_outcome: Callable[[RunOutcome, int, int], None] | None = None,
+    run_map: RunMap | None = None,
 ) -> IngestSummary:
     """Ingest a campaign folder into the lake; one bad run never stops the others.
 
-    ``workers`` threads (default: params, 0 = one per core) process runs in parallel: reading,
-    hashing and Parquet encoding release the GIL. ``on_outcome(outcome, done, total)`` is called
-    as each run finishes (progress bars).
+    Runs go through ``run_map`` (default: ``workers`` threads, params' ``workers``, 0 = one per
+    core: reading, hashing and Parquet encoding release the GIL). ``on_start(session)`` is called
+    once the lock is held and the runs are known; ``on_outcome(outcome, done, total)`` as each run
+    finishes (progress bars, a flow's progress artifact).
     """
     params = params or IngestParams()
     session = open_session(campaign_dir, lake, params)
     outcomes: list[RunOutcome] = []
     try:
         jobs = session.jobs
-        n = workers if workers is not None else params.workers
-        n = n if n and n > 0 else (os.cpu_count() or 1)
-        with ThreadPoolExecutor(
-            max_workers=max(1, min(n, len(jobs) or 1)), thread_name_prefix="ingest"
-        ) as pool:
-            futures = [pool.submit(session.run, job) for job in jobs]
-            for future in as_completed(futures):
-                outcomes.append(future.result())
-                if on_outcome is not None:
-                    on_outcome(outcomes[-1], len(outcomes), len(jobs))
+        if on_start is not None:
+            on_start(session)
+        runs = run_map or in_threads(ingest_job, params.workers if workers is None else workers, "ingest")
+        for outcome in runs(jobs, session.ctx):
+            outcomes.append(outcome)
+            if on_outcome is not None:
+                on_outcome(outcome, len(outcomes), len(jobs))
     finally:
         summary = session.finish(outcomes)
     return summary

@@ -1,7 +1,7 @@
-"""The featurize step for one run: raw arrays in, the run's ``revolutions`` rows out.
+"""The features of one run: raw arrays in, the run's ``revolutions`` rows out.
 
-``featurize_run`` is what the Prefect task and the CLI call for every run (through
-``tirelake.flows.featurize``, which reads the lake and writes the result). It composes the hot
+``featurize_run`` is what the featurize step (``tirelake.steps.featurize``, which reads the lake
+and writes the result) calls for every run. It composes the hot
 path (``extract.locate_patches``) with the labels (``labels``) and the quality flags, and builds
 the table's rows (``table``). It is pure: arrays and values in, a polars frame out.
 """
