@@ -146,6 +146,19 @@ class FitPool:
             return done
         return self._executor.submit(self._run, fn, args, cost, label)
 
+    def aside(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        """Work beside the fits that is not a fit (the registered role's domain checks): queued in
+        the same threads after what is already queued — so a stage's last checks fill the core the
+        last fit leaves idle — and not counted in the progress (one worker: run now)."""
+        if self._executor is None:
+            future: Future[T] = Future()
+            try:
+                future.set_result(fn(*args))
+            except BaseException as exc:
+                future.set_exception(exc)
+            return future
+        return self._executor.submit(fn, *args)
+
     def _process_pool(self) -> ProcessPoolExecutor:
         """Worker processes, started on first use (forkserver: not a fork of this threaded process)."""
         if self._processes is None:

@@ -41,7 +41,7 @@ from tirelake.models.base import ForceEstimator
 from tirelake.models.conformal import ConformalInterval, Coverage, held_out_coverage
 from tirelake.models.dataset import ForceDataset
 from tirelake.models.domain import InputDomain
-from tirelake.models.fitting import FitPool
+from tirelake.models.fitting import FitPool, pool_or_inline
 from tirelake.models.metrics import nrms
 from tirelake.models.protocols import ProtocolResult, plan_grouped, plan_lodo, submit, submit_fit_on_all
 
@@ -159,6 +159,8 @@ class PendingRole:
     adaptive: bool
     domain: dict[str, Any]
     reused: tuple[str, ...]
+    checks: dict[str, list[Future]]  # protocol -> each fold's domain check (fitted without its test)
+    whole_domain: Future  # the registered model's own domain check (every revolution)
 
     def result(self) -> RegisteredRole:
         dataset, confidence, adaptive = self.dataset, self.confidence, self.adaptive
@@ -175,18 +177,21 @@ class PendingRole:
         y = dataset.y
         model = self.model.result()
         model.interval_ = ConformalInterval(confidence, adaptive).fit(y, oof)
-        model.domain_ = InputDomain(**self.domain).fit(dataset.X, dataset.groups)
+        model.domain_ = self.whole_domain.result()
 
         folds = [f.test_index for f in grouped.folds]
         coverage = {"grouped": held_out_coverage(y, oof, folds, confidence, adaptive=adaptive)}
-        frames = {"grouped": _frame(dataset, grouped, folds, y, oof, (confidence, adaptive), self.domain)}
+        checks = {name: [f.result() for f in futures] for name, futures in self.checks.items()}
+        frames = {
+            "grouped": _frame(dataset, grouped, folds, y, oof, (confidence, adaptive), checks["grouped"])
+        }
         shares = {"grouped": float(frames["grouped"]["out_of_domain"].mean())}
         if "lodo" in results:
             lodo = results["lodo"]
             day_folds = [np.flatnonzero(dataset.days == dataset.days[f.test_index[0]]) for f in lodo.folds]
             targets = [(f.measured, f.estimated) for f in lodo.folds]
             coverage["lodo"] = held_out_coverage(y, oof, day_folds, confidence, targets, adaptive)
-            frames["lodo"] = _frame(dataset, lodo, day_folds, y, oof, (confidence, adaptive), self.domain)
+            frames["lodo"] = _frame(dataset, lodo, day_folds, y, oof, (confidence, adaptive), checks["lodo"])
             shares["lodo"] = float(frames["lodo"]["out_of_domain"].mean())
         return RegisteredRole(model, results, coverage, shares, self.reused, frames)
 
@@ -235,7 +240,28 @@ def submit_registered(
             plan_lodo(dataset, random_state=random_state), dataset, estimator, pool, label
         )
     model = submit_fit_on_all(dataset, estimator, pool, random_state=random_state)
-    return PendingRole(dataset, pending, model, confidence, adaptive, dict(domain or {}), tuple(reused))
+    # The domain checks need the folds, not the fits: queued now, they are done when the fits are.
+    domain = dict(domain or {})
+    runner = pool_or_inline(pool)
+    checks = {
+        name: [runner.aside(_fit_domain, dataset, train, domain) for train in _fold_training(p)]
+        for name, p in pending.items()
+    }
+    whole = runner.aside(_fit_domain, dataset, np.arange(len(dataset)), domain)
+    return PendingRole(dataset, pending, model, confidence, adaptive, domain, tuple(reused), checks, whole)
+
+
+def _fold_training(protocol: Any) -> list[np.ndarray]:
+    """Each fold's training and validation revolutions (what a model of that fold saw), in fold
+    order, from a pending protocol's plan or a finished protocol's folds."""
+    plan = getattr(protocol, "plan", None)
+    if plan is not None:
+        return [np.union1d(f.train, f.val) for f in plan.folds]
+    return [np.union1d(f.train_index, f.val_index) for f in protocol.result().folds]
+
+
+def _fit_domain(dataset: ForceDataset, rows: np.ndarray, params: dict[str, Any]) -> InputDomain:
+    return InputDomain(**params).fit(dataset.X[rows], dataset.groups[rows])
 
 
 def _ran(protocol: Any) -> bool:
@@ -260,16 +286,15 @@ def _frame(
     y: np.ndarray,
     oof: np.ndarray,
     interval_options: tuple[float, bool],
-    domain_params: dict[str, Any],
+    checks: list[InputDomain],
 ) -> pl.DataFrame:
-    """Each fold's test predictions with the interval and the domain a model without them would give."""
+    """Each fold's test predictions with the interval and the domain a model without them would give
+    (``checks``: each fold's domain, fitted on that fold's training and validation revolutions)."""
     frames = []
-    for fold, held in zip(result.folds, calibration_folds, strict=True):
+    for fold, held, check in zip(result.folds, calibration_folds, checks, strict=True):
         rest = np.setdiff1d(np.arange(y.size), held)
         interval = ConformalInterval(*interval_options).fit(y[rest], oof[rest])
         lo, hi = interval.bounds(fold.estimated)
-        train = np.union1d(fold.train_index, fold.val_index)
-        check = InputDomain(**domain_params).fit(dataset.X[train], dataset.groups[train])
         score = check.score(dataset.X[fold.test_index])
         frames.append(
             dataset.keys[fold.test_index].with_columns(
