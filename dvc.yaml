@@ -110,7 +110,7 @@ stages:
     # core (a stage per (force, method) paid the start-up of the tools fifteen times)
     foreach: ${train.methods}
     do:
-      cmd: tirelake train --method ${item} --campaign ${ingest.campaign} --out data/models
+      cmd: tirelake train --method ${item} --campaign ${ingest.campaign} --out models
       deps:
         - data/lake/revolutions
         - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
@@ -140,19 +140,19 @@ stages:
         - train.random_state
         - train.champion_protocol
       outs:
-        - data/models/Fx-${item}  # train.forces: one folder per force
-        - data/models/Fy-${item}
-        - data/models/Fz-${item}
+        - models/Fx-${item}  # train.forces: one folder per force
+        - models/Fy-${item}
+        - models/Fz-${item}
 
   calibration-effect:
     # the fast methods on corrected and on uncorrected windows (the sensor's self-calibration)
     cmd: >-
       tirelake calibration-effect --lake data/lake --campaign ${ingest.campaign}
-      --out reports/calibration_effect.json --models data/models
+      --out reports/calibration_effect.json --models models
     deps:
       - data/lake/revolutions
       - data/lake/sensor_calibration
-      - data/models  # the corrected side as the train stages measured it: not fitted twice
+      - models  # the corrected side as the train stages measured it: not fitted twice
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
       - src/tirelake/config.py
@@ -188,10 +188,10 @@ stages:
 
   report:
     cmd: >-
-      tirelake report --models data/models --lake data/lake --campaign ${ingest.campaign} --out reports
+      tirelake report --models models --lake data/lake --campaign ${ingest.campaign} --out reports
       --no-print
     deps:
-      - data/models
+      - models
       - data/lake/revolutions
       - data/lake/sensor_calibration
       - reports/calibration_effect.json

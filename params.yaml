@@ -55,7 +55,7 @@ featurize:
 
 train:
   lake: data/lake
-  out: data/models         # <force>-<method>/: metrics.json, folds.json, predictions.parquet, model.skops
+  out: models              # <force>-<method>/: metrics.json, folds.json, predictions.parquet, model.skops
   mlflow_uri: mlflow.db    # sqlite file in the project (or a tracking server URL); MLFLOW_TRACKING_URI wins
   forces: [Fx, Fy, Fz]
   methods: [nn, rf, rnn, gbm, physics]
@@ -88,7 +88,7 @@ report:
 
 # The Prefect flows (`make serve`'s deployments) when a run names no lake: a working area of their
 # own, outside what DVC versions, so `prefect deployment run …` never changes what `dvc status`
-# checks (the pipeline's data/lake, data/models, reports/). The lab's live lake; -p lake=… for another.
+# checks (the pipeline's data/lake, models/, reports/). The lab's live lake; -p lake=… for another.
 flows:
   lake: data/lab/lake
   models: data/lab/models  # train-models and the pipeline's training outputs (<force>-<method>/)

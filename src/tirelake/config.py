@@ -42,7 +42,7 @@ DEFAULTS: dict[str, Any] = {
     },
     "train": {
         "lake": "data/lake",
-        "out": "data/models",
+        "out": "models",
         "mlflow_uri": "mlflow.db",
         "forces": ["Fx", "Fy", "Fz"],
         "methods": ["nn", "rf", "rnn", "gbm", "physics"],
@@ -59,7 +59,7 @@ DEFAULTS: dict[str, Any] = {
     },
     "report": {"out": "reports", "figure_method": "nn"},
     # The Prefect flows' own working area (`make serve`'s deployments): dvc.yaml's pipeline owns
-    # data/lake, data/models and reports/, so a flow run that names no lake must not write there
+    # data/lake, models/ and reports/, so a flow run that names no lake must not write there
     # (`dvc status` would list every stage changed, and the next `dvc repro` would remove it).
     "flows": {
         "lake": "data/lab/lake",

@@ -144,7 +144,7 @@ def test_the_report_flow_finds_the_flows_training_outputs_of_a_campaign(
     folder), or of the only one they hold; several and none named is a sentence, not a guess."""
     from tirelake.config import DEFAULTS
     from tirelake.errors import BadInputError
-    from tirelake.flows.report import campaign_models
+    from tirelake.steps.report import campaign_models
 
     params = {**DEFAULTS, "flows": {**DEFAULTS["flows"], "models": str(tmp_path / "models")}}
     with pytest.raises(BadInputError, match="no campaign yet"):

@@ -41,7 +41,8 @@ def _digest(folder: Path) -> dict[str, str]:
     }
 
 
-DVC_DATA = ("lake", "models", "campaigns/demo", "truth/demo")  # what dvc.yaml's stages write under data/
+# what dvc.yaml's stages write: the campaign, its truth and the lake under data/, the models at the top
+DVC_DATA = ("data/lake", "models", "data/campaigns/demo", "data/truth/demo")
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +111,7 @@ def test_the_smoke_deployment_leaves_the_pipeline_clean(clone: tuple[Path, dict[
     assert lake_campaigns(repo / "data" / "lake") == [demo]
     assert (repo / area["models"] / smoke / "Fx-nn" / "metrics.json").is_file()
     assert (repo / area["reports"] / smoke / "nrms_table.md").is_file()
-    assert sorted(p.name for p in (repo / "data" / "models").iterdir()) == sorted(
+    assert sorted(p.name for p in (repo / "models").iterdir()) == sorted(
         f"{f}-{m}" for f in ("Fx", "Fy", "Fz") for m in ("nn", "rf")
     )
 
@@ -169,6 +170,24 @@ def test_byte_code_and_compiled_kernels_do_not_change_a_stage(clone: tuple[Path,
             path.unlink()
 
 
+def test_a_change_to_the_tdms_reader_changes_the_ingest(clone: tuple[Path, dict[str, str]]) -> None:
+    """The ingest reads every file through rig/tdms_io.py: a change there (a comment suffices) is a
+    changed dependency of ``ingest``, and so of everything after it; `dvc repro` would redo it."""
+    repo, env = clone
+    reader = repo / "src" / "tirelake" / "rig" / "tdms_io.py"
+    original = reader.read_bytes()
+    reader.write_bytes(original + b"# a comment\n")
+    try:
+        status = json.loads(_run(["dvc", "status", "--json"], repo, env))
+    finally:
+        reader.write_bytes(original)
+    assert "ingest" in status and any(
+        "src/tirelake/rig/tdms_io.py" in str(change) for change in status["ingest"]
+    ), status
+    assert "simulate" in status  # the simulator writes with the same module
+    assert "Data and pipelines are up to date" in _run(["dvc", "status"], repo, env)
+
+
 def test_a_forest_parameter_reruns_only_the_forest_and_the_report(clone: tuple[Path, dict[str, str]]) -> None:
     repo, env = clone
     params = yaml.safe_load((repo / "params.yaml").read_text())
@@ -186,7 +205,7 @@ def test_a_forest_parameter_reruns_only_the_forest_and_the_report(clone: tuple[P
 
 def test_push_then_pull_into_an_empty_cache_restores_the_outputs(clone: tuple[Path, dict[str, str]]) -> None:
     repo, env = clone
-    tracked = [repo / "data" / part for part in DVC_DATA]
+    tracked = [repo / part for part in DVC_DATA]
     before = [_digest(folder) for folder in tracked]
     _run(["dvc", "push"], repo, env)
     shutil.rmtree(repo / ".dvc" / "cache")

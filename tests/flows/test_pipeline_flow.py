@@ -65,7 +65,7 @@ def test_parameters_resolve_to_paths_names_and_a_runner(smoke_dir: Path, tmp_pat
 def test_the_report_covers_the_chosen_pairs_only(tmp_path: Path) -> None:
     """What report_task hands build_report when a run trained only some (force, method) pairs: links to
     those pairs' outputs (the report's own run is in the served pipeline test, test_serve.py)."""
-    from tirelake.flows.report import select_models, wanted_pairs
+    from tirelake.steps.report import select_models, wanted_pairs
 
     models = tmp_path / "models"
     for force, method in [("Fx", "physics"), ("Fz", "physics"), ("Fz", "nn")]:

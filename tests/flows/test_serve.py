@@ -181,7 +181,7 @@ def test_the_served_pipeline_from_prefect_deployment_run(
     campaign = yaml.safe_load((smoke_dir / "campaign.yaml").read_text())["campaign_id"]
     area = load_params(s.root)["flows"]
     lake = s.root / area["lake"]
-    assert not (s.root / "data" / "lake").exists() and not (s.root / "data" / "models").exists()
+    assert not (s.root / "data" / "lake").exists() and not (s.root / "models").exists()
     assert (s.root / area["models"] / campaign / "Fz-nn" / "metrics.json").is_file()
     runs = scan_table(lake, "runs", campaign=campaign).collect()
     assert runs.height == len(list(smoke_dir.glob("*/*.tdms")))

@@ -271,7 +271,6 @@ def test_a_campaign_with_one_driving_run_trains_fx_and_reports_the_protocols_it_
     """One driving run on one day: Fx's runs-held-out and day-held-out protocols cannot run. The
     stage succeeds (so `dvc repro` does), with n/a and the reason in metrics.json and the table;
     the registered role, on every maneuver, has runs and days enough."""
-    from tirelake.report.step import build_report
     from typer.testing import CliRunner
 
     from tirelake.cli import report as report_cli
@@ -280,6 +279,7 @@ def test_a_campaign_with_one_driving_run_trains_fx_and_reports_the_protocols_it_
     from tirelake.rig.simulator import simulate
     from tirelake.steps.featurize import featurize_campaign, lake_campaigns
     from tirelake.steps.ingest import ingest_campaign
+    from tirelake.steps.report import build_report
 
     runs = ["d1_fr_v060_step", "d2_fr_v060_step", "d3_dr_v060_step"]
     campaign = simulate("smoke", seed=5, out=tmp_path / "campaign", runs=runs).campaign_dir

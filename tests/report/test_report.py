@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
-from tirelake.report.step import build_report
 
 from tirelake.errors import BadInputError
 from tirelake.report.table import champions, load_rows
+from tirelake.steps.report import build_report
 
 
 def _write_outputs(

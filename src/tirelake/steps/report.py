@@ -132,15 +132,21 @@ def build_report(
     out_dir: Path,
     lake: Lake | None = None,
     *,
-    champion_protocol: str,
-    n_points: int,
-    figure_method: str = "nn",
+    champion_protocol: str | None = None,
+    n_points: int | None = None,
+    figure_method: str | None = None,
     calibration_effect_json: Path | None = None,
     campaign: str | None = None,
 ) -> Report:
     """The report of ``models_dir``'s training outputs (of ``campaign`` only, when given); with the
     lake, the conditions and the sensor's installations; with ``calibration_effect_json``
-    (``tirelake calibration-effect``), the corrected-vs-uncorrected table."""
+    (``tirelake calibration-effect``), the corrected-vs-uncorrected table. The knobs not given are
+    params.yaml's (``ReportParams``)."""
+    if champion_protocol is None or n_points is None or figure_method is None:
+        defaults = ReportParams.from_params()
+        champion_protocol = champion_protocol or defaults.champion_protocol
+        n_points = n_points or defaults.n_points
+        figure_method = figure_method or defaults.figure_method
     rows, chosen = campaign_rows(models_dir, campaign)
     out_dir.mkdir(parents=True, exist_ok=True)
     fig_dir, plot_dir = out_dir / "figures", out_dir / "plots"
