@@ -57,7 +57,9 @@ def cv_boxplot(folds: dict[tuple[str, str], dict[str, list[float]]], out: Path) 
     return _save(fig, out)
 
 
-def _with_conditions(predictions: pl.DataFrame, revolutions: pl.DataFrame | None) -> pl.DataFrame:
+def with_conditions(predictions: pl.DataFrame, revolutions: pl.DataFrame | None) -> pl.DataFrame:
+    """The test predictions with each revolution's conditions (slip angle, profile, torque, load)
+    joined from the lake's revolutions, for the figures that draw them by condition."""
     if revolutions is None:
         return predictions
     cols = [

@@ -184,7 +184,7 @@ def build_report(
     written.append(figures.cv_boxplot(folds, fig_dir / "fig17_cv_boxplot.png"))
     for force, by_method in paper_preds.items():
         method = figure_method if figure_method in by_method else best.get(force, next(iter(by_method)))
-        preds = figures._with_conditions(by_method[method], revolutions)
+        preds = figures.with_conditions(by_method[method], revolutions)
         written.append(
             figures.estimates_by_condition(force, method, preds, fig_dir / f"estimates_{force}_{method}.png")
         )
