@@ -121,6 +121,7 @@ stages:
         - src/tirelake/cli/progress.py
         - src/tirelake/steps/__init__.py  # the step the command runs
         - src/tirelake/steps/train.py
+        - src/tirelake/steps/train_params.py
         - src/tirelake/models
         - src/tirelake/features/__init__.py
         - src/tirelake/features/calibration.py  # features.params (the window count) and its imports
@@ -165,6 +166,7 @@ stages:
       - src/tirelake/steps/calibration_effect.py
       - src/tirelake/steps/report.py
       - src/tirelake/steps/train.py
+      - src/tirelake/steps/train_params.py
       - src/tirelake/features/__init__.py
       - src/tirelake/features/calibration.py
       - src/tirelake/features/installation.py
@@ -207,6 +209,7 @@ stages:
       - src/tirelake/steps/calibration_effect.py
       - src/tirelake/steps/report.py
       - src/tirelake/steps/train.py
+      - src/tirelake/steps/train_params.py
       - src/tirelake/features/__init__.py
       - src/tirelake/features/calibration.py
       - src/tirelake/features/installation.py

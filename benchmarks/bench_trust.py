@@ -22,10 +22,12 @@ import numpy as np
 import polars as pl
 
 from tirelake.config import load_params, project_root
+from tirelake.features.params import window_points
 from tirelake.models import build_dataset, make_estimator
 from tirelake.models.domain import InputDomain
 from tirelake.models.registered import train_registered
-from tirelake.steps.train import registered_options, revolutions_for
+from tirelake.steps.train import revolutions_for
+from tirelake.steps.train_params import TrainParams
 
 
 def _rmse(residual: np.ndarray) -> float:
@@ -34,9 +36,9 @@ def _rmse(residual: np.ndarray) -> float:
 
 def measure(lake: Path, methods: list[str]) -> dict:
     params = load_params()
-    train = params["train"]
-    options = registered_options(train)
-    table, campaign, _ = revolutions_for(lake, None, 71)
+    train = TrainParams.from_params(params)
+    options = train.registered.options()
+    table, campaign, _ = revolutions_for(lake, None, window_points(params))
     cornering = build_dataset(table, "Fy")  # the paper's maneuvers: cornering
     free = build_dataset(table, "Fy", maneuvers=["free_rolling"])
     whole = build_dataset(table, "Fy", maneuvers=None)
@@ -57,11 +59,11 @@ def measure(lake: Path, methods: list[str]) -> dict:
     }
     for method in methods:
         started = time.perf_counter()
-        settings = train.get(method) or {}
+        settings = train.estimator(method)
         paper = make_estimator(method, settings, dataset=cornering).fit(cornering.X, cornering.y)
         residual = paper.predict(free.X) - free.y
         role = train_registered(
-            whole, make_estimator(method, settings, dataset=whole), n_splits=int(train.get("n_splits", 10)),
+            whole, make_estimator(method, settings, dataset=whole), n_splits=options["n_splits"],
             confidence=options["confidence"], domain=options["domain"],
         )  # fmt: skip
         held = role.frames["grouped"].filter(pl.col("maneuver") == "free_rolling")

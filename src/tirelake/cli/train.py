@@ -58,12 +58,13 @@ def register(app: typer.Typer) -> None:
 
         from tirelake.cli.progress import ProgressLine
         from tirelake.steps.train import train_all
+        from tirelake.steps.train_params import TrainParams
 
         params = load_params()
-        train = params.get("train", {})
-        lake_dir = resolve_lake(lake or train["lake"])
-        forces = targets or train.get("forces") or ["Fx", "Fy", "Fz"]
-        chosen = methods or train.get("methods") or ["nn", "rf", "rnn"]
+        train = TrainParams.from_params(params)
+        lake_dir = resolve_lake(lake or train.lake)
+        forces = list(targets or train.forces)
+        chosen = list(methods or train.methods)
         console = Console(stderr=True)
 
         def show(result) -> None:

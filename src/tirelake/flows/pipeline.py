@@ -75,7 +75,7 @@ from tirelake.ingest.discover import open_campaign
 from tirelake.lake.location import Lake, check_reachable, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
-from tirelake.steps.train import train_section
+from tirelake.steps.train_params import TrainParams
 
 PIPELINE = "tire-force-pipeline"
 PROGRESS_KEY = "pipeline-progress"
@@ -184,7 +184,7 @@ def check_inputs(
     """Every parameter checked before any work; a ``BadInputError`` says which one is wrong and why."""
     params = params if params is not None else load_params()
     ingest = params.get("ingest", {})
-    train = train_section(params)
+    train = TrainParams.from_params(params)
     campaign_dir = _local_path(str(campaign or ingest["campaign"]), "campaign")
     spec, _ = open_campaign(campaign_dir)  # the ingest's own messages: missing folder, no campaign.yaml…
     area = params["flows"]  # the flows' own lake, models and reports: never what DVC versions
@@ -195,8 +195,8 @@ def check_inputs(
         lake_dir = lake_dir.resolve()
     else:
         check_reachable(lake_dir)  # the bucket answers to these credentials, before any work
-    force_names = _names(forces, train.get("forces") or FORCES, FORCES, "force")
-    method_names = _names(methods, train.get("methods") or ["nn", "rf", "rnn"], list(METHODS), "method")
+    force_names = _names(forces, train.forces or FORCES, FORCES, "force")
+    method_names = _names(methods, train.methods, list(METHODS), "method")
     runner = parse_task_runner(task_runner)
     out = (
         _local_path(report_out, "report folder")

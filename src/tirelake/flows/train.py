@@ -29,7 +29,8 @@ from tirelake.lake.location import as_lake, resolve_lake
 from tirelake.models import METHODS
 from tirelake.models.dataset import FORCES
 from tirelake.models.fitting import FitPool, FitProgress, default_workers, every
-from tirelake.steps.train import revolutions_for, train_force_method, train_section
+from tirelake.steps.train import revolutions_for, train_force_method
+from tirelake.steps.train_params import TrainParams
 
 SUMMARY_KEY = "train-summary"
 
@@ -57,8 +58,7 @@ def train_task(
     if watched_run:
         loggers.append(flow_run_logger(flow_run_id=UUID(watched_run)))
     params = load_params()
-    train = train_section(params)
-    count = default_workers(train.get("workers", 0) if workers is None else workers)
+    count = default_workers(TrainParams.from_params(params).workers if workers is None else workers)
     out_root = resolve(out) if out else resolve(params["flows"]["models"]) / campaign
 
     def log(progress: FitProgress) -> None:
@@ -128,17 +128,17 @@ def train_models(
 
     logger = get_run_logger()
     params = load_params()
-    train = train_section(params)
+    train = TrainParams.from_params(params)
     lake_dir = as_lake(lake) if lake else resolve_lake(params["flows"]["lake"])
-    forces = list(forces or train.get("forces") or FORCES)
-    methods = list(methods or train.get("methods") or ["nn", "rf", "rnn"])
+    forces = list(forces or train.forces or FORCES)
+    methods = list(methods or train.methods)
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise BadInputError(f"unknown method(s) {', '.join(bad)}")
     _, campaign, data_hash = revolutions_for(lake_dir, campaign, window_points(params))
     out = models or str(resolve(params["flows"]["models"]) / campaign)
     progress = Progress.of(progress_id, progress_span, "train-models: (force, method) pairs done")
-    tracking.setup(train.get("mlflow_uri"))
+    tracking.setup(train.mlflow_uri)
     experiment_id = tracking.ensure_experiment(campaign)  # once, here, before any fan-out (view included)
     session = f"{campaign}:{data_hash}"
     this_run = str(flow_run.get_id() or "")
@@ -187,9 +187,7 @@ def train_models(
         raise
     finally:
         tracking.finish(parent, failed=failed)
-    protocols = list(train.get("protocols") or ["grouped"])
-    protocol = train.get("champion_protocol", "grouped")
-    protocol = protocol if protocol in protocols else protocols[0]
+    protocol = train.champion
     champions = {force: tracking.set_champion(force, session, protocol) for force in forces}
     rows = [done[p] for p in pairs]
     create_table_artifact(

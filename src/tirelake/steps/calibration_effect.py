@@ -37,21 +37,23 @@ def measure_campaign(
     from tirelake.lake.scan import scan_table
     from tirelake.report import calibration_effect
     from tirelake.steps.train import revolutions_for
+    from tirelake.steps.train_params import TrainParams
 
-    train = params["train"]
-    where = resolve_lake(lake or train["lake"])
+    settings = TrainParams.from_params(params)
+    train = settings.section  # the core's comparison reads the section as it is
+    where = resolve_lake(lake or settings.lake)
     revolutions, name, data_hash = revolutions_for(where, campaign, window_points(params))
     installation.register()
     calibration = scan_table(where, installation.TABLE, campaign=name).collect()
-    methods = [m for m in train.get("methods") or () if m in calibration_effect.METHODS]
-    trained = resolve(models or train["out"])
+    methods = [m for m in settings.methods if m in calibration_effect.METHODS]
+    trained = resolve(models or settings.out)
     known = calibration_effect.trained_corrected(trained, revolutions, data_hash, train, methods)
     document = calibration_effect.measure(
         revolutions,
         calibration,
         train,
         methods=methods,
-        workers=default_workers(train.get("workers", 0)),
+        workers=default_workers(settings.workers),
         on_progress=on_progress,
         corrected=known,
     )

@@ -43,6 +43,7 @@ from tirelake.models.dataset import FORCES
 from tirelake.models.fitting import FitPool, FitProgress, default_workers
 from tirelake.models.protocols import submit_protocols
 from tirelake.models.registered import RegisteredRole, same_samples, submit_registered
+from tirelake.steps.train_params import TrainParams
 
 PROTOCOLS = ("paper", "kfold", "grouped", "lodo")
 PIP_REQUIREMENTS = ["numpy==2.4.6", "scikit-learn==1.9.1", "skops==0.16.0", "torch==2.13.0", "polars==2.2.0"]
@@ -61,11 +62,6 @@ class TrainResult:
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
     registered: RegisteredRole | None = field(default=None, repr=False)
-
-
-def train_section(params: dict[str, Any] | None = None) -> dict[str, Any]:
-    """params.yaml's ``train`` section (the embedded defaults under it)."""
-    return (params or load_params()).get("train", {})
 
 
 def revolutions_for(lake: Lake, campaign: str | None, n_points: int) -> tuple[pl.DataFrame, str, str]:
@@ -139,43 +135,6 @@ def _pick_campaign(lake: Lake, campaigns: list[str], campaign: str | None) -> st
     return campaign
 
 
-def protocol_options(train: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    seed = int(train.get("random_state", 0))
-    k = int(train.get("n_splits", 10))
-    return {
-        "paper": {"random_state": seed},
-        "kfold": {"n_splits": k, "random_state": seed},
-        "grouped": {"n_splits": k, "random_state": seed},
-        "lodo": {"random_state": seed},
-    }
-
-
-def registered_options(train: dict[str, Any]) -> dict[str, Any]:
-    """params.yaml's ``train.registered``: what the registered models learn from, and their trust."""
-    section = dict(train.get("registered") or {})
-    maneuvers = section.pop("maneuvers", "all")
-    if maneuvers in (None, "all"):
-        maneuvers = None
-    elif isinstance(maneuvers, str):
-        maneuvers = [maneuvers]
-    out = {
-        "maneuvers": maneuvers,
-        "n_splits": int(section.pop("n_splits", train.get("n_splits", 10))),
-        "confidence": float(section.pop("confidence", 0.9)),
-        "adaptive": bool(section.pop("interval_adaptive", False)),
-        "domain": {
-            "n_components": section.pop("domain_components", 0.999),
-            "quantile": float(section.pop("domain_quantile", 0.99)),
-        },
-    }
-    if section:
-        raise BadInputError(
-            f"params.yaml train.registered: unknown key(s) {', '.join(sorted(section))}; it takes "
-            "maneuvers, n_splits, confidence, interval_adaptive, domain_components, domain_quantile"
-        )
-    return out
-
-
 def _plain(value: Any) -> Any:
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
@@ -212,23 +171,22 @@ def submit_force_method(
 ) -> PendingTraining:
     """Build one (force, method)'s datasets and queue every fit of both roles in ``pool``."""
     started = time.perf_counter()
-    train = train_section(params)
+    train = TrainParams.from_params(params)
     if force not in FORCES:
         raise BadInputError(f"unknown force {force!r}: choose one of {', '.join(FORCES)}")
     frame, campaign, data_hash = table
-    axes = (train.get("axes") or {}).get(force)
-    layout = {"axes": axes} if axes else {}
+    layout = train.layout(force)
     dataset = dataset_for(frame, force, method, **layout)
-    estimator = make_estimator(method, train.get(method) or {}, dataset=dataset)
-    protocols = tuple(train.get("protocols") or PROTOCOLS)
-    pending = submit_protocols(dataset, estimator, protocols, protocol_options(train), pool)
-    options = registered_options(train)
+    estimator = make_estimator(method, train.estimator(method), dataset=dataset)
+    protocols = train.protocols or PROTOCOLS
+    pending = submit_protocols(dataset, estimator, protocols, train.protocol_options(), pool)
+    options = train.registered.options()
     whole = dataset_for(frame, force, method, maneuvers=options["maneuvers"], **layout)
     role = submit_registered(
         whole,
         estimator,
         n_splits=options["n_splits"],
-        random_state=int(train.get("random_state", 0)),
+        random_state=train.random_state,
         confidence=options["confidence"],
         adaptive=options["adaptive"],
         domain=options["domain"],
@@ -250,17 +208,17 @@ def finish_force_method(
 ) -> TrainResult:
     """Wait for one (force, method)'s fits; write its outputs; log and register it in MLflow."""
     all_params = params or load_params()
-    train = train_section(all_params)
+    train = TrainParams.from_params(all_params)
     force, method, dataset, whole = pending.force, pending.method, pending.dataset, pending.whole
     results = {name: p.result() for name, p in pending.protocols.items()}
     role = pending.role.result()
     model = role.model
-    out_dir = (out_root or resolve(train["out"])) / f"{force}-{method}"
+    out_dir = (out_root or resolve(train.out)) / f"{force}-{method}"
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = _summary(
         force, method, pending.campaign, pending.data_hash, dataset, pending.estimator, results
     )
-    summary["random_state"] = int(train.get("random_state", 0))  # the folds' seed (calibration-effect)
+    summary["random_state"] = train.random_state  # the folds' seed (calibration-effect)
     summary["registered"] = _plain(role.summary(whole, pending.options["maneuvers"]))
     _write_outputs(out_dir, summary, results, dataset, model, role)
     result = TrainResult(
@@ -312,16 +270,19 @@ def _summary(force, method, campaign, data_hash, dataset, estimator, results) ->
     }
     if "paper" in results:
         fold = results["paper"].folds[0]
-        out |= {
-            "test_nrms": fold.test_nrms,
-            "val_nrms": fold.val_nrms,
-            "test_rmse_n": fold.test_rmse,
-            "train_seconds": fold.train_seconds,
-            "n_train": fold.n_train,
-            "n_val": fold.n_val,
-            "n_test": fold.n_test,
-        }
+        out |= _paper_fold(fold) | {"val_nrms": fold.val_nrms, "n_val": fold.n_val}
     return _plain(out)
+
+
+def _paper_fold(fold: Any) -> dict[str, Any]:
+    """The paper split's numbers, as metrics.json and the MLflow run both carry them."""
+    return {
+        "test_nrms": fold.test_nrms,
+        "test_rmse_n": fold.test_rmse,
+        "train_seconds": fold.train_seconds,
+        "n_train": fold.n_train,
+        "n_test": fold.n_test,
+    }
 
 
 def _write_outputs(out_dir: Path, summary: dict[str, Any], results, dataset, model, role) -> None:
@@ -359,8 +320,8 @@ def _track(
 
     role = result.registered
     assert role is not None
-    train = train_section(all_params)
-    tracking.setup(train.get("mlflow_uri"))
+    train = TrainParams.from_params(all_params)
+    tracking.setup(train.mlflow_uri)
     experiment_id = tracking.ensure_experiment(result.campaign)
     session = f"{result.campaign}:{data_hash}"
     tags = {
@@ -400,13 +361,7 @@ def _track(
         metrics |= role.metrics()
         if "paper" in results:
             fold = results["paper"].folds[0]
-            metrics |= {
-                "test_nrms": fold.test_nrms,
-                "test_rmse_n": fold.test_rmse,
-                "train_seconds": fold.train_seconds,
-                "n_train": fold.n_train,
-                "n_test": fold.n_test,
-            }
+            metrics |= _paper_fold(fold)
             if fold.val_nrms is not None:
                 metrics["val_nrms"] = fold.val_nrms
         mlflow.log_metrics(metrics)
@@ -476,7 +431,7 @@ def _track(
             )
     for key, value in version_tags.items():
         client.set_model_version_tag(model_name, result.model_version, key, value)
-    protocol = train.get("champion_protocol", "grouped")
+    protocol = train.champion_protocol
     result.champion = tracking.set_champion(result.force, session, protocol)
 
 
@@ -501,9 +456,9 @@ def train_all(
     The outputs are the same for any number of workers (``models.fitting``).
     """
     all_params = params or load_params()
-    train = train_section(all_params)
+    train = TrainParams.from_params(all_params)
     table = revolutions_for(lake, campaign, window_points(all_params))
-    count = default_workers(train.get("workers", 0) if workers is None else workers)
+    count = default_workers(train.workers if workers is None else workers)
     out: list[TrainResult] = []
     with FitPool(count, on_progress) as pool:
         pending = [
