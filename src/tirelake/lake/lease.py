@@ -42,13 +42,21 @@ from collections.abc import Iterator
 from email.utils import parsedate_to_datetime
 from typing import Any
 
-from tirelake.errors import TirelakeError
+from tirelake.errors import BadInputError, TirelakeError
 from tirelake.lake.location import LakeStorageError, S3Lake, error_code, storage_error
 
 LEASE_SECONDS = 60.0
 LOCK_DIR = ".locks"
 _REFUSED = ("PreconditionFailed", "412", "ConditionalRequestConflict", "409")
 _CHECKED: set[tuple[str, str]] = set()  # (endpoint, bucket) where conditional creates were seen to work
+
+
+class LakeBusyError(BadInputError):
+    """Another ingest of the same campaign into the same lake is running.
+
+    Raised by both locks, the local ``flock`` (``lake.store``) and this lease; it lives here, in the
+    lower of the two modules, so that neither has to import the other to raise it.
+    """
 
 
 class LeaseLostError(TirelakeError):
@@ -135,8 +143,6 @@ class _Lease:
         )
 
     def _take_over_if_stale(self) -> str:
-        from tirelake.lake.store import LakeBusyError
-
         client = self.lake.client()
         try:
             head = client.head_object(Bucket=self.lake.bucket, Key=self.key)

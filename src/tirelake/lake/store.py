@@ -37,7 +37,7 @@ import pyarrow.parquet as pq
 
 from tirelake.errors import BadInputError, TirelakeError
 from tirelake.lake import objectstore
-from tirelake.lake.lease import campaign_lease
+from tirelake.lake.lease import LakeBusyError, campaign_lease  # LakeBusyError: still caught from here
 from tirelake.lake.location import Lake, S3Lake
 from tirelake.lake.schemas import PART_FILE, check_table, table_spec
 
@@ -48,10 +48,6 @@ LOCK_DIR = ".locks"
 
 class LakeNotWritableError(BadInputError):
     """The lake folder cannot be written (read-only, not a folder, no permission)."""
-
-
-class LakeBusyError(BadInputError):
-    """Another ingest of the same campaign into the same lake is running."""
 
 
 @dataclass(frozen=True)
