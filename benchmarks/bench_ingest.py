@@ -154,13 +154,13 @@ def clock_monte_carlo(trials: int = 100, seed: int = 1) -> dict[str, Any]:
             lo, hi = (first_high - 1) / 200.0, first_high / 200.0
             offset, scale = (ft0 - daq0) / (1 + ppm_d * 1e-6), (1 + ppm_f * 1e-6) / (1 + ppm_d * 1e-6)
             kc = (k - k.mean()).astype(float)
-            a_d, b_d = clock._line(kc, tau_d)
+            a_d, b_d = clock.pulse_line(kc, tau_d)
             span = np.array([lo[0] - 1.0, hi[-1] + 1.0])
             truth = offset + scale * span
-            o_ls, s_ls = clock._mapping(a_d, b_d, *clock._line(kc, 0.5 * (lo + hi)))
-            solve = clock._interval_fit(kc, lo, hi, b_d, 500e-6)
+            o_ls, s_ls = clock.clock_mapping(a_d, b_d, *clock.pulse_line(kc, 0.5 * (lo + hi)))
+            solve = clock.interval_fit(kc, lo, hi, b_d, 500e-6)
             a_f, b_f, half = solve(span, a_d, b_d)
-            o_iv, s_iv = clock._mapping(a_d, b_d, a_f, b_f)
+            o_iv, s_iv = clock.clock_mapping(a_d, b_d, a_f, b_f)
             fit_err.append(np.max(np.abs(o_iv + s_iv * span - truth)))
             ls_err.append(np.max(np.abs(o_ls + s_ls * span - truth)))
             unc.append(half)

@@ -78,14 +78,14 @@ def fit_clocks(
             f"at least {params.min_pulses} are needed to fit offset and drift"
         )
     kc = (common - common.mean()).astype(np.float64)
-    a_d, b_d = _line(kc, daq.rise_s[i_daq])
+    a_d, b_d = pulse_line(kc, daq.rise_s[i_daq])
     lo, hi, mid = ft.rise_lo_s[i_ft], ft.rise_hi_s[i_ft], ft.rise_s[i_ft]
     max_ratio = params.max_drift_ppm * 1e-6
     span = np.array([ft_times_s[0], ft_times_s[-1]], dtype=np.float64)
 
-    a_ls, b_ls = _line(kc, mid)
-    ls = _mapping(a_d, b_d, a_ls, b_ls)
-    solution = _interval_fit(kc, lo, hi, b_d, max_ratio) if ft_train.binary else None
+    a_ls, b_ls = pulse_line(kc, mid)
+    ls = clock_mapping(a_d, b_d, a_ls, b_ls)
+    solution = interval_fit(kc, lo, hi, b_d, max_ratio) if ft_train.binary else None
     if solution is not None:
         a_f, b_f, half_range = solution(span, a_d, b_d)
         method = INTERVAL
@@ -96,7 +96,7 @@ def fit_clocks(
         uncertainty = _ls_uncertainty(kc, mid - (a_ls + b_ls * kc), span, a_ls, b_ls, b_d)
         if ft_train.binary:
             uncertainty += 0.5 * ft_train.sample_period_s
-    offset, scale = _mapping(a_d, b_d, a_f, b_f)
+    offset, scale = clock_mapping(a_d, b_d, a_f, b_f)
     if abs(scale - 1.0) > max_ratio:
         raise ClockAlignmentError(
             f"the sync pulses imply the clocks drift apart by {(scale - 1) * 1e6:+.0f} ppm, more than the "
@@ -134,13 +134,20 @@ def _numbered(train: PulseTrain, params: SyncParams, where: str) -> NumberedPuls
     return numbered
 
 
-def _line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Least-squares intercept and slope of y = a + b x, with x centred (mean 0)."""
+def pulse_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares intercept and slope of y = a + b x, with x centred (mean 0).
+
+    On one clock: the pulse times ``y`` against the centred pulse numbers ``x``, (A, B) of the
+    module's docstring. Public, with ``clock_mapping`` and ``interval_fit``, for the clock fit's
+    Monte Carlo on synthetic edges (benchmarks/bench_ingest.py), which has no sync signal to feed
+    ``fit_clocks``.
+    """
     b = float(np.dot(x, y - y.mean()) / np.dot(x, x)) if np.dot(x, x) > 0 else 0.0
     return float(y.mean() - b * x.mean()), b
 
 
-def _mapping(a_d: float, b_d: float, a_f: float, b_f: float) -> tuple[float, float]:
+def clock_mapping(a_d: float, b_d: float, a_f: float, b_f: float) -> tuple[float, float]:
+    """(offset, scale) of ``t_daq = offset + scale * t_flattrac`` from the two clocks' pulse lines."""
     scale = b_d / b_f
     return a_d - scale * a_f, scale
 
@@ -224,7 +231,7 @@ def _slope_bounds_by_search(
     return edge(b_lo, best), edge(b_hi, best), best
 
 
-def _interval_fit(kc: np.ndarray, lo: np.ndarray, hi: np.ndarray, b_d: float, max_ratio: float):
+def interval_fit(kc: np.ndarray, lo: np.ndarray, hi: np.ndarray, b_d: float, max_ratio: float):
     """The set of Flat-Trac lines A + B k passing through every edge interval [lo_k, hi_k].
 
     Returns None if no line does (the sampling was not as assumed: jitter, a filtered line);
