@@ -16,7 +16,7 @@ stages:
       - src/tirelake/errors.py
       - src/tirelake/cli/simulate.py
       - src/tirelake/rig
-      - src/tirelake/features  # rig/plots marks the patch featurize finds
+      - src/tirelake/features  # features/campaign_figures marks the patch featurize finds
       - src/tirelake/lake/__init__.py
       - src/tirelake/lake/schemas.py
     params:

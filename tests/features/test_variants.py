@@ -222,7 +222,7 @@ def test_a_doubtful_run_is_shown_by_featurize_and_runs_and_left_out_of_training(
 def test_the_campaign_figure_marks_the_patch_featurize_finds(campaigns, tmp_path: Path) -> None:
     """``tirelake plot`` on a campaign without ground truth marks featurize's B, C, D (not a third
     detector's), and they land where the truth has them; the figure is written."""
-    from tirelake.rig.plots import _patch_marks, _revolution_bounds, plot_campaign
+    from tirelake.features.campaign_figures import _patch_marks, _revolution_bounds, plot_campaign
     from tirelake.rig.tdms_io import read_daq_tdms
 
     campaign, truth = campaigns["excess+asymmetric"]

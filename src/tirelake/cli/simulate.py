@@ -117,7 +117,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-        from tirelake.rig.plots import plot_campaign
+        from tirelake.features.campaign_figures import plot_campaign
         from tirelake.rig.schedule import PRESETS, build_plan
         from tirelake.rig.simulator import SimulatorConfig, default_campaign, simulate
         from tirelake.rig.variants import apply_variants, variant
@@ -204,7 +204,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Draw one revolution of the three axes with the contact patch marked, and the Flat-Trac
         forces over the run (the paper's Figures 5 and 6), for a campaign folder straight from the rig."""
-        from tirelake.rig.plots import plot_campaign
+        from tirelake.features.campaign_figures import plot_campaign
 
         campaign_dir = resolve(campaign)
         if not (campaign_dir / "campaign.yaml").is_file():
