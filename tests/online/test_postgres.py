@@ -130,7 +130,7 @@ def test_training_logs_to_the_postgres_server_and_estimate_reads_its_champions(
     from tirelake.config import load_params
     from tirelake.flows.training import train_force_method
     from tirelake.models.dataset import FORCES
-    from tirelake.online.models import load_models
+    from tirelake.tracking import load_models
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_server)
     monkeypatch.setenv("TIRELAKE_ROOT", str(tmp_path))

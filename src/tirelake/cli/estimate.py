@@ -190,12 +190,12 @@ def register(app: typer.Typer) -> None:
         from tirelake.flows.estimate import feature_params
         from tirelake.models.dataset import FORCES
         from tirelake.online.export import export_models
-        from tirelake.online.models import load_models
+        from tirelake.tracking import load_models, log_export
 
         try:
             n_points = feature_params().n_points
             models = load_models(_model_uri(model_uri), tuple(forces or FORCES), _force_uris(model), n_points)
-            results = export_models(models, resolve(out), log=log)
+            results = export_models(models, resolve(out), on_exported=log_export if log else None)
         except TirelakeError as exc:
             fail(str(exc), exc.exit_code)
             return

@@ -42,9 +42,10 @@ from tirelake.models.dataset import FORCES
 from tirelake.online.config import StreamConfig
 from tirelake.online.estimate import OUT_OF_DOMAIN_COLUMNS, RevolutionEstimate, estimates_frame
 from tirelake.online.estimator import StreamingEstimator, StreamStats
-from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels, load_models
+from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels
 from tirelake.online.scoring import add_labels, measured_vs_estimated, score
 from tirelake.rig.campaign import CampaignSpec, read_campaign_yaml
+from tirelake.tracking import load_models
 
 OUT_SUFFIXES = (".parquet", ".csv")
 DEFAULT_CHUNK = 1000  # samples per chunk: 0.1 s of a 10 kHz DAQ, a typical NI read

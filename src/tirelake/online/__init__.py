@@ -1,9 +1,10 @@
 """Online estimation: the raw stream of one tire in, Fx, Fy, Fz for every revolution out (docs/online.md).
 
-A pure core like ``features`` and ``models`` (no Prefect; MLflow only where models are loaded or
-exports logged)::
+A pure core like ``features`` and ``models`` (no Prefect, no MLflow: the shell's ``tracking``
+loads the models from MLflow's store and logs their exports)::
 
-    from tirelake.online import StreamConfig, StreamingEstimator, load_models
+    from tirelake.online import StreamConfig, StreamingEstimator
+    from tirelake.tracking import load_models
 
     config = StreamConfig.from_campaign(spec)                 # rates, counts, range: the campaign's
     models = load_models("models:/tire-{force}@champion")     # the registered champions
@@ -14,7 +15,8 @@ exports logged)::
             trust(estimate.trust["Fz"].lo_n, estimate.trust["Fz"].hi_n, estimate.out_of_domain)
     stream.finish()
 
-``export_models`` writes the models to ONNX with their scaling in the graph;
+``export_models`` writes the models to ONNX with their scaling in the graph (``on_exported=
+tracking.log_export`` logs each to its MLflow run);
 ``tirelake.flows.estimate`` is the shell (files in and out, the ``estimate-forces`` flow).
 """
 
@@ -22,7 +24,7 @@ from tirelake.online.config import FILTER_MODES, StreamConfig
 from tirelake.online.estimate import ESTIMATE_FLAGS, RevolutionEstimate, estimates_frame
 from tirelake.online.estimator import Calibration, StreamingEstimator, StreamStats
 from tirelake.online.export import ExportResult, export_model, export_models
-from tirelake.online.models import DEFAULT_MODEL_URI, ForceModel, ForceModels, load_models
+from tirelake.online.models import DEFAULT_MODEL_URI, ForceModel, ForceModels, force_model
 from tirelake.online.trust import ForceTrust, Prediction
 
 __all__ = [
@@ -42,5 +44,5 @@ __all__ = [
     "estimates_frame",
     "export_model",
     "export_models",
-    "load_models",
+    "force_model",
 ]

@@ -39,14 +39,16 @@ What can be exported:
 
 Every export is checked: onnxruntime on inputs spread over the training range must give the
 original ``predict`` within ``TOLERANCE`` of the force's training range (i.e. 1e-5 on the scaled
-output), else the export fails. ``log_export`` puts the file and its description in the model's
-MLflow run (``onnx/model.onnx``, ``onnx/model.json``) and tags the model version.
+output), else the export fails. The shell's ``tracking.log_export`` (``export_models``' callback)
+puts the file and its description in the model's MLflow run (``onnx/model.onnx``,
+``onnx/model.json``) and tags the model version.
 """
 
 from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -415,34 +417,21 @@ def _not_exported(method: str) -> str:
     return f"{method}: no ONNX export for this estimator (its features are not a graph worth keeping)"
 
 
-def log_export(result: ExportResult, model: ForceModel) -> str | None:
-    """Put the export in the model's MLflow run (``onnx/``) and tag its registered version."""
-    if not result.exported or result.path is None or model.run_id is None:
-        return None
-    from mlflow.tracking import MlflowClient
+def export_models(
+    models: ForceModels,
+    out_dir: Path,
+    on_exported: Callable[[ExportResult, ForceModel], object] | None = None,
+) -> list[ExportResult]:
+    """Export every model that can be and check each against its original.
 
-    from tirelake import tracking
-
-    tracking.setup()
-    client = MlflowClient()
-    client.log_artifact(model.run_id, str(result.path), "onnx")
-    client.log_artifact(model.run_id, str(result.path.with_suffix(".json")), "onnx")
-    if model.name and model.version:
-        client.set_model_version_tag(model.name, model.version, "onnx_artifact", "onnx/model.onnx")
-        client.set_model_version_tag(
-            model.name, model.version, "onnx_max_scaled_diff", f"{result.max_scaled_diff:.3g}"
-        )
-    result.logged_run_id = model.run_id
-    return model.run_id
-
-
-def export_models(models: ForceModels, out_dir: Path, log: bool = True) -> list[ExportResult]:
-    """Export every model that can be, check each against its original, log them next to the models."""
+    ``on_exported(result, model)`` runs after each export, before the next: the shell logs it next
+    to the model there (``tracking.log_export``); the core never knows MLflow's store.
+    """
     results = []
     for model in models.models:
         result = export_model(model, out_dir, models.n_points)
-        if log:
-            log_export(result, model)
+        if on_exported is not None:
+            on_exported(result, model)
         results.append(result)
     return results
 
@@ -456,7 +445,6 @@ __all__ = [
     "ExportResult",
     "export_model",
     "export_models",
-    "log_export",
     "nn_graph",
     "probe_inputs",
     "rnn_graph",

@@ -1,10 +1,11 @@
 """The force models a stream is estimated with: the registered champions, and a fast way to run them.
 
-``load_models("models:/tire-{force}@champion")`` loads one fitted estimator per force from MLflow
-(``mlflow.sklearn``, skops), with the axes it was trained on (the training run's ``axes`` param:
+``tracking.load_models("models:/tire-{force}@champion")`` (the shell: MLflow's store) loads one
+fitted estimator per force (``mlflow.sklearn``, skops) and hands each to ``force_model`` here,
+which checks it and gives it the axes it was trained on (the training run's ``axes`` param:
 ax+az for Fx and Fz, all three for Fy in the paper's set-up). A missing champion, an unreadable
 URI or a model whose input size does not match the windows is a ``BadInputError`` that says which
-force, which URI and what to do.
+force, which URI and what to do. No MLflow here: the core takes loaded objects.
 
 ``ForceModels.predictor()`` is what the streaming estimator calls once per revolution. Why it does
 not just call ``predict``: the estimators' ``predict`` validates and scales a batch, which costs
@@ -25,14 +26,13 @@ import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tirelake.errors import BadInputError
 from tirelake.models.base import ForceEstimator
-from tirelake.models.dataset import AXES, FORCES, PAPER_AXES
+from tirelake.models.dataset import AXES, PAPER_AXES
 from tirelake.models.nn import RpropNetRegressor
 from tirelake.online.trust import DomainScores, ForceTrust, Prediction, domain_of, interval_of
 
@@ -296,57 +296,22 @@ def model_uri(template: str, force: str) -> str:
     return template.replace("{force}", force.lower()).replace("{FORCE}", force)
 
 
-def load_models(
-    template: str = DEFAULT_MODEL_URI,
-    forces: Sequence[str] = FORCES,
-    overrides: Mapping[str, str] | None = None,
-    n_points: int = 71,
-) -> ForceModels:
-    """Load one model per force from MLflow (the store of ``tirelake.tracking``)."""
-    from tirelake import tracking
+def force_model(
+    force: str,
+    estimator: Any,
+    params: Mapping[str, Any],
+    n_points: int,
+    uri: str = "",
+    run_id: str | None = None,
+    version: str | None = None,
+    name: str | None = None,
+) -> ForceModel:
+    """An estimator someone loaded, as the force model a stream runs: checked, with its axes.
 
-    store = tracking.setup()
-    uris = [(overrides or {}).get(f) or model_uri(template, f) for f in forces]
-    local = Path(store.removeprefix("sqlite:///")) if store.startswith("sqlite:///") else None
-    if local is not None and not local.exists() and all(u.startswith(("models:/", "runs:/")) for u in uris):
-        # MLflow would create an empty store there (an mlflow.db in whatever folder this runs in)
-        raise BadInputError(
-            f"no MLflow store at {local}: train and register models first (`make demo` or "
-            "`tirelake train`) in this project, or point MLFLOW_TRACKING_URI at the lab's store"
-        )
-    models = []
-    for force in forces:
-        if force not in FORCES:
-            raise BadInputError(f"unknown force {force!r}: choose among {', '.join(FORCES)}")
-        uri = (overrides or {}).get(force) or model_uri(template, force)
-        models.append(_load_one(force, uri, n_points))
-    return ForceModels(models, n_points)
-
-
-def _load_one(force: str, uri: str, n_points: int) -> ForceModel:
-    import mlflow.sklearn
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient()
-    run_id = version = name = None
-    try:
-        if uri.startswith("models:/"):
-            name, version, run_id = _registered(client, uri)
-        elif uri.startswith("runs:/"):
-            run_id = uri.removeprefix("runs:/").split("/", 1)[0]
-        estimator = mlflow.sklearn.load_model(uri)
-        params = client.get_run(run_id).data.params if run_id else {}
-    except MlflowException as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        hint = (
-            "train and register one with `tirelake train`, or pick another with --model-uri"
-            if "champion" in uri
-            else "check the URI (models:/NAME@ALIAS, models:/NAME/VERSION, runs:/RUN_ID/model)"
-        )
-        raise BadInputError(f"no {force} model at {uri} ({message}); {hint}") from None
-    except OSError as exc:
-        raise BadInputError(f"{force} model {uri} cannot be read ({exc})") from None
+    ``params`` are its training run's (the ``axes`` it names); ``uri``, ``run_id``, ``version`` and
+    ``name`` say where it came from. Loading is the shell's (``tracking.load_models``, from MLflow's
+    store): the core takes the loaded object and only checks it is a tirelake force estimator.
+    """
     if not isinstance(estimator, ForceEstimator):
         raise BadInputError(
             f"{force} model {uri} is a {type(estimator).__name__}, not a tirelake force estimator"
@@ -355,24 +320,12 @@ def _load_one(force: str, uri: str, n_points: int) -> ForceModel:
     return ForceModel(force, estimator, axes, uri, run_id, version, name)
 
 
-def _registered(client, uri: str) -> tuple[str, str, str]:
-    """(name, version, run id) of ``models:/NAME@ALIAS`` or ``models:/NAME/VERSION``."""
-    body = uri.removeprefix("models:/")
-    if "@" in body:
-        name, alias = body.split("@", 1)
-        mv = client.get_model_version_by_alias(name, alias)
-    else:
-        name, _, number = body.partition("/")
-        mv = client.get_model_version(name, number)
-    return name, str(mv.version), mv.run_id
-
-
 __all__ = [
     "DEFAULT_MODEL_URI",
     "ForceModel",
     "ForceModels",
     "axes_of",
+    "force_model",
     "fused_nets",
-    "load_models",
     "model_uri",
 ]
