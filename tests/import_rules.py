@@ -7,6 +7,7 @@ and inside functions alike (a lazy import is still an import), relative ones res
 ``from pkg import mod`` read as importing the module ``pkg.mod`` — and four rules are checked:
 
 * ``shell``: a package imports a package it must never know (the core the shell, a step a flow);
+  ``library``: the same for the shell's libraries (no MLflow, Prefect or typer in the core);
 * ``layer``: a core package imports a core package outside its row of the layer table;
 * ``private``: ``from a.x import _name`` across top packages (the name is private to ``a``);
 * ``cycle``: modules that import each other, directly or round a loop (``if TYPE_CHECKING:``
@@ -202,6 +203,24 @@ def shell_offences(
                     imp.line,
                     "shell",
                     f"{imp.importer} imports {imp.target}: {source} must not know {target}",
+                )
+            )
+    return _unique(offences)
+
+
+def library_offences(
+    found: Iterable[Import], modules: Mapping[str, Path], forbidden: Mapping[str, Iterable[str]]
+) -> list[Offence]:
+    """Imports of a third-party library (by its top name) that ``forbidden[importer's package]`` bans."""
+    offences = []
+    for imp in found:
+        if imp.attribute or imp.target in modules:
+            continue
+        source, library = top_package(imp.importer), imp.target.split(".")[0]
+        if library in set(forbidden.get(source, ())):
+            offences.append(
+                Offence(
+                    imp.path, imp.line, "library", f"{imp.importer} imports {imp.target}: not in {source}"
                 )
             )
     return _unique(offences)

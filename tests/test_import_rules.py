@@ -74,6 +74,13 @@ NEVER: dict[str, frozenset[str]] = {
     "cli": frozenset({"benchmarks"}),
 }
 
+# The libraries that are the shell's business (tracking, orchestration, the command line, the
+# pipeline): "no Prefect, MLflow or paths inside" the core, by name. numpy, polars, torch … are fine.
+SHELL_LIBRARIES = frozenset(
+    {"mlflow", "prefect", "prefect_dask", "dask", "distributed", "typer", "rich", "dvc"}
+)
+NEVER_LIBRARIES: dict[str, frozenset[str]] = dict.fromkeys(CORE_LAYERS, SHELL_LIBRARIES)
+
 
 @pytest.fixture(scope="module")
 def tree():
@@ -95,6 +102,12 @@ def test_every_package_has_a_layer(tree):
 def test_the_core_never_imports_the_shell(tree):
     modules, found = tree
     offences = rules.shell_offences(found, modules, NEVER)
+    assert not offences, _report(offences)
+
+
+def test_the_core_imports_none_of_the_shells_libraries(tree):
+    modules, found = tree
+    offences = rules.library_offences(found, modules, NEVER_LIBRARIES)
     assert not offences, _report(offences)
 
 
@@ -171,6 +184,7 @@ def _all_offences(roots):
     return [
         *rules.unplaced_offences(found, modules, SMALL_LAYERS.keys() | {"flows", "tracking"}, "tirelake"),
         *rules.shell_offences(found, modules, SMALL_NEVER),
+        *rules.library_offences(found, modules, dict.fromkeys(SMALL_LAYERS, frozenset({"mlflow"}))),
         *rules.layer_offences(found, modules, SMALL_LAYERS, SMALL_BASE),
         *rules.private_offences(found, modules),
         *rules.cycle_offences(found, modules),
@@ -197,6 +211,7 @@ def test_the_imports_are_resolved_as_python_would(tmp_path):
     [
         ("tirelake/rig/plots.py", "\n\ndef figure():\n    from tirelake.tracking import log\n", "shell", 4),
         ("tirelake/tracking.py", "import mlflow\nimport tirelake.flows\n", "shell", 2),
+        ("tirelake/features/extract.py", "def load():\n    import mlflow.sklearn\n", "library", 2),
         ("tirelake/rig/plots.py", "from tirelake.features import extract\n", "layer", 1),
         ("tirelake/lake/scan.py", "def scan():\n    from ..features.extract import Table\n", "layer", 2),
         ("benchmarks/bench.py", "from tirelake.features.extract import _helper\n", "private", 1),
