@@ -108,11 +108,11 @@ def _latencies(rec, config, predictor) -> dict[str, list[float]]:
     clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
     for k in range(rec.n_samples):
         s = slice(k, k + 1)
-        begun = est._begun  # the passage's early step, once it ran (private: read for timing only)
+        begun = est.early_step  # the passage's early step, once it ran
         t0, c0 = clock(), cpu_clock()
         out = est.feed(ax[s], ay[s], az[s], enc[s], idx[s])
         dt, dc = (clock() - t0) / 1e3, (cpu_clock() - c0) / 1e3
-        if est._begun is not None and est._begun is not begun and not out:
+        if est.early_step is not None and est.early_step is not begun and not out:
             out_lists["early"].append(dc)
         elif out:
             if len(out) == 1 and out[0].usable:  # warm-up backlog and flagged passages aside

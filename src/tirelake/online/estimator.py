@@ -224,6 +224,14 @@ class StreamingEstimator:
     def samples_seen(self) -> int:
         return self._buf.end
 
+    @property
+    def early_step(self) -> PassageStart | None:
+        """The queued passage's early step once it has run (None before): a new object each passage.
+
+        Read-only, for timing it (benchmarks/bench_online.py tells the feed call that ran it).
+        """
+        return self._begun
+
     # ------------------------------------------------------------------------ the timeline
     def _advance(self, out: list[RevolutionEstimate], final: bool = False) -> None:
         end = self._buf.end
