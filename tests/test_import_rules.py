@@ -59,16 +59,19 @@ CORE_LAYERS: dict[str, frozenset[str]] = {
     "report": frozenset({"lake", "features", "models"}),
 }
 
-# The shell: Prefect, typer, MLflow, the local servers and each stage's I/O.
-SHELL = frozenset({"flows", "cli", "steps", "tracking", "services"})
+# The shell: Prefect, typer, MLflow (``model_store``: online's models in it), the local servers and
+# each stage's I/O.
+SHELL = frozenset({"flows", "cli", "steps", "tracking", "model_store", "services"})
 
 # Package → packages it must never import. The core knows no shell; below the CLI nothing knows the
 # CLI, below the flows nothing knows Prefect's wiring; and nothing in the installed package knows
-# ``benchmarks``, which is not installed with it.
+# ``benchmarks``, which is not installed with it. ``tracking`` runs in every training stage: it must
+# not pull ``online`` (or ``model_store``, which does) into their DVC deps (tests/flows/test_dvc_deps.py).
 NEVER: dict[str, frozenset[str]] = {
     **{core: SHELL | {"benchmarks"} for core in CORE_LAYERS},
     "steps": frozenset({"flows", "cli", "benchmarks"}),
-    "tracking": frozenset({"flows", "cli", "benchmarks"}),
+    "tracking": frozenset({"flows", "cli", "benchmarks", "online", "model_store"}),
+    "model_store": frozenset({"flows", "cli", "benchmarks"}),
     "services": frozenset({"cli", "benchmarks"}),
     "flows": frozenset({"cli", "benchmarks"}),
     "cli": frozenset({"benchmarks"}),

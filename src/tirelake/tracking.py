@@ -19,16 +19,11 @@ import os
 import re
 import subprocess
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tirelake.config import project_root, quiet_telemetry, resolve
-from tirelake.errors import BadInputError
-
-if TYPE_CHECKING:
-    from tirelake.online.export import ExportResult
-    from tirelake.online.models import ForceModel, ForceModels
 
 REGISTERED_MODEL = {"Fx": "tire-fx", "Fy": "tire-fy", "Fz": "tire-fz"}
 CHAMPION = "champion"
@@ -278,105 +273,3 @@ def set_champion(force: str, session: str, protocol: str) -> tuple[str, str, flo
     client.set_registered_model_alias(name, CHAMPION, best[1])
     client.set_registered_model_tag(name, "champion_protocol", protocol)
     return best[1], best[2], best[0]
-
-
-# --- the force models of online estimation: loaded from the store, exports logged to it -----------
-# Here, not in ``online``: the core takes loaded estimators (``online.models.force_model``) and
-# never knows where MLflow's store is. ``online`` is imported lazily, as MLflow is: it costs seconds.
-
-
-def load_models(
-    template: str | None = None,
-    forces: Sequence[str] | None = None,
-    overrides: Mapping[str, str] | None = None,
-    n_points: int = 71,
-) -> ForceModels:
-    """Load one model per force from this module's MLflow store (``setup``).
-
-    ``template`` defaults to ``online.models.DEFAULT_MODEL_URI`` (the registered champions),
-    ``forces`` to all three; ``overrides`` gives a force its own URI.
-    """
-    from tirelake.models.dataset import FORCES
-    from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels, model_uri
-
-    template = DEFAULT_MODEL_URI if template is None else template
-    forces = FORCES if forces is None else forces
-    store = setup()
-    uris = [(overrides or {}).get(f) or model_uri(template, f) for f in forces]
-    local = Path(store.removeprefix("sqlite:///")) if store.startswith("sqlite:///") else None
-    if local is not None and not local.exists() and all(u.startswith(("models:/", "runs:/")) for u in uris):
-        # MLflow would create an empty store there (an mlflow.db in whatever folder this runs in)
-        raise BadInputError(
-            f"no MLflow store at {local}: train and register models first (`make demo` or "
-            "`tirelake train`) in this project, or point MLFLOW_TRACKING_URI at the lab's store"
-        )
-    models = []
-    for force in forces:
-        if force not in FORCES:
-            raise BadInputError(f"unknown force {force!r}: choose among {', '.join(FORCES)}")
-        uri = (overrides or {}).get(force) or model_uri(template, force)
-        models.append(_load_force_model(force, uri, n_points))
-    return ForceModels(models, n_points)
-
-
-def _load_force_model(force: str, uri: str, n_points: int) -> ForceModel:
-    import mlflow.sklearn
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
-
-    from tirelake.online.models import force_model
-
-    client = MlflowClient()
-    run_id = version = name = None
-    try:
-        if uri.startswith("models:/"):
-            name, version, run_id = _registered(client, uri)
-        elif uri.startswith("runs:/"):
-            run_id = uri.removeprefix("runs:/").split("/", 1)[0]
-        estimator = mlflow.sklearn.load_model(uri)
-        params = client.get_run(run_id).data.params if run_id else {}
-    except MlflowException as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        hint = (
-            "train and register one with `tirelake train`, or pick another with --model-uri"
-            if "champion" in uri
-            else "check the URI (models:/NAME@ALIAS, models:/NAME/VERSION, runs:/RUN_ID/model)"
-        )
-        raise BadInputError(f"no {force} model at {uri} ({message}); {hint}") from None
-    except OSError as exc:
-        raise BadInputError(f"{force} model {uri} cannot be read ({exc})") from None
-    return force_model(force, estimator, params, n_points, uri, run_id, version, name)
-
-
-def _registered(client, uri: str) -> tuple[str, str, str]:
-    """(name, version, run id) of ``models:/NAME@ALIAS`` or ``models:/NAME/VERSION``."""
-    body = uri.removeprefix("models:/")
-    if "@" in body:
-        name, alias = body.split("@", 1)
-        mv = client.get_model_version_by_alias(name, alias)
-    else:
-        name, _, number = body.partition("/")
-        mv = client.get_model_version(name, number)
-    return name, str(mv.version), mv.run_id
-
-
-def log_export(result: ExportResult, model: ForceModel) -> str | None:
-    """Put an ONNX export in its model's MLflow run (``onnx/``) and tag its registered version.
-
-    ``online.export.export_models(..., on_exported=log_export)`` calls it after each export.
-    """
-    if not result.exported or result.path is None or model.run_id is None:
-        return None
-    from mlflow.tracking import MlflowClient
-
-    setup()
-    client = MlflowClient()
-    client.log_artifact(model.run_id, str(result.path), "onnx")
-    client.log_artifact(model.run_id, str(result.path.with_suffix(".json")), "onnx")
-    if model.name and model.version:
-        client.set_model_version_tag(model.name, model.version, "onnx_artifact", "onnx/model.onnx")
-        client.set_model_version_tag(
-            model.name, model.version, "onnx_max_scaled_diff", f"{result.max_scaled_diff:.3g}"
-        )
-    result.logged_run_id = model.run_id
-    return model.run_id

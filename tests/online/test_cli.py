@@ -37,7 +37,7 @@ def runner() -> CliRunner:
 def test_estimate_writes_the_revolutions_and_matches_the_batch_nrms(
     app, runner, champions, raw_runs, lake_revolutions, tmp_path
 ):
-    from tirelake.tracking import load_models
+    from tirelake.model_store import load_models
 
     run = raw_runs(RUN)
     out = tmp_path / "est" / f"{RUN}.parquet"

@@ -129,8 +129,8 @@ def test_training_logs_to_the_postgres_server_and_estimate_reads_its_champions(
     from tirelake.cli import estimate as estimate_cli
     from tirelake.config import load_params
     from tirelake.flows.training import train_force_method
+    from tirelake.model_store import load_models
     from tirelake.models.dataset import FORCES
-    from tirelake.tracking import load_models
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_server)
     monkeypatch.setenv("TIRELAKE_ROOT", str(tmp_path))

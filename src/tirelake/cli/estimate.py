@@ -188,9 +188,9 @@ def register(app: typer.Typer) -> None:
         from tirelake.cli import fail
         from tirelake.config import resolve
         from tirelake.flows.estimate import feature_params
+        from tirelake.model_store import load_models, log_export
         from tirelake.models.dataset import FORCES
         from tirelake.online.export import export_models
-        from tirelake.tracking import load_models, log_export
 
         try:
             n_points = feature_params().n_points

@@ -38,6 +38,7 @@ from tirelake.features.calibration import SensorCalibration
 from tirelake.features.extract import FeatureError, calibrate_run
 from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunSignals
 from tirelake.features.params import FeatureParams
+from tirelake.model_store import load_models
 from tirelake.models.dataset import FORCES
 from tirelake.online.config import StreamConfig
 from tirelake.online.estimate import OUT_OF_DOMAIN_COLUMNS, RevolutionEstimate, estimates_frame
@@ -45,7 +46,6 @@ from tirelake.online.estimator import StreamingEstimator, StreamStats
 from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels
 from tirelake.online.scoring import add_labels, measured_vs_estimated, score
 from tirelake.rig.campaign import CampaignSpec, read_campaign_yaml
-from tirelake.tracking import load_models
 
 OUT_SUFFIXES = (".parquet", ".csv")
 DEFAULT_CHUNK = 1000  # samples per chunk: 0.1 s of a 10 kHz DAQ, a typical NI read

@@ -1,10 +1,10 @@
 """Online estimation: the raw stream of one tire in, Fx, Fy, Fz for every revolution out (docs/online.md).
 
-A pure core like ``features`` and ``models`` (no Prefect, no MLflow: the shell's ``tracking``
-loads the models from MLflow's store and logs their exports)::
+A pure core like ``features`` and ``models`` (no Prefect, no MLflow: the shell's
+``model_store`` loads the models from MLflow's store and logs their exports)::
 
     from tirelake.online import StreamConfig, StreamingEstimator
-    from tirelake.tracking import load_models
+    from tirelake.model_store import load_models
 
     config = StreamConfig.from_campaign(spec)                 # rates, counts, range: the campaign's
     models = load_models("models:/tire-{force}@champion")     # the registered champions
@@ -16,7 +16,7 @@ loads the models from MLflow's store and logs their exports)::
     stream.finish()
 
 ``export_models`` writes the models to ONNX with their scaling in the graph (``on_exported=
-tracking.log_export`` logs each to its MLflow run);
+model_store.log_export`` logs each to its MLflow run);
 ``tirelake.flows.estimate`` is the shell (files in and out, the ``estimate-forces`` flow).
 """
 

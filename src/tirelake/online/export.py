@@ -39,7 +39,7 @@ What can be exported:
 
 Every export is checked: onnxruntime on inputs spread over the training range must give the
 original ``predict`` within ``TOLERANCE`` of the force's training range (i.e. 1e-5 on the scaled
-output), else the export fails. The shell's ``tracking.log_export`` (``export_models``' callback)
+output), else the export fails. The shell's ``model_store.log_export`` (``export_models``' callback)
 puts the file and its description in the model's MLflow run (``onnx/model.onnx``,
 ``onnx/model.json``) and tags the model version.
 """
@@ -425,7 +425,7 @@ def export_models(
     """Export every model that can be and check each against its original.
 
     ``on_exported(result, model)`` runs after each export, before the next: the shell logs it next
-    to the model there (``tracking.log_export``); the core never knows MLflow's store.
+    to the model there (``model_store.log_export``); the core never knows MLflow's store.
     """
     results = []
     for model in models.models:

@@ -1,6 +1,6 @@
 """The force models a stream is estimated with: the registered champions, and a fast way to run them.
 
-``tracking.load_models("models:/tire-{force}@champion")`` (the shell: MLflow's store) loads one
+``model_store.load_models("models:/tire-{force}@champion")`` (the shell: MLflow's store) loads one
 fitted estimator per force (``mlflow.sklearn``, skops) and hands each to ``force_model`` here,
 which checks it and gives it the axes it was trained on (the training run's ``axes`` param:
 ax+az for Fx and Fz, all three for Fy in the paper's set-up). A missing champion, an unreadable
@@ -309,7 +309,7 @@ def force_model(
     """An estimator someone loaded, as the force model a stream runs: checked, with its axes.
 
     ``params`` are its training run's (the ``axes`` it names); ``uri``, ``run_id``, ``version`` and
-    ``name`` say where it came from. Loading is the shell's (``tracking.load_models``, from MLflow's
+    ``name`` say where it came from. Loading is the shell's (``model_store.load_models``, from MLflow's
     store): the core takes the loaded object and only checks it is a tirelake force estimator.
     """
     if not isinstance(estimator, ForceEstimator):
