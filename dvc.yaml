@@ -18,7 +18,7 @@ stages:
       - src/tirelake/steps/__init__.py  # the step the command runs
       - src/tirelake/steps/simulate.py
       - src/tirelake/rig
-      - src/tirelake/features  # rig/plots marks the patch featurize finds
+      - src/tirelake/features  # features/campaign_figures marks the patch featurize finds
       - src/tirelake/lake/__init__.py
       - src/tirelake/lake/schemas.py
     params:

@@ -128,8 +128,8 @@ def test_training_logs_to_the_postgres_server_and_estimate_reads_its_champions(
 
     from tirelake.cli import estimate as estimate_cli
     from tirelake.config import load_params
+    from tirelake.model_store import load_models
     from tirelake.models.dataset import FORCES
-    from tirelake.online.models import load_models
     from tirelake.steps.train import train_force_method
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_server)

@@ -182,7 +182,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Draw one revolution of the three axes with the contact patch marked, and the Flat-Trac
         forces over the run (the paper's Figures 5 and 6), for a campaign folder straight from the rig."""
-        from tirelake.rig.plots import plot_campaign
+        from tirelake.features.campaign_figures import plot_campaign
 
         campaign_dir = resolve(campaign)
         if not (campaign_dir / "campaign.yaml").is_file():

@@ -37,11 +37,12 @@ from tirelake.features.calibration import SensorCalibration
 from tirelake.features.extract import FeatureError, calibrate_run
 from tirelake.features.inputs import FORCE_CHANNELS, RunForces, RunSignals
 from tirelake.features.params import FeatureParams
+from tirelake.model_store import load_models
 from tirelake.models.dataset import FORCES
 from tirelake.online.config import StreamConfig
 from tirelake.online.estimate import OUT_OF_DOMAIN_COLUMNS, RevolutionEstimate, estimates_frame
 from tirelake.online.estimator import StreamingEstimator, StreamStats
-from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels, load_models
+from tirelake.online.models import DEFAULT_MODEL_URI, ForceModels
 from tirelake.online.scoring import add_labels, measured_vs_estimated, score
 from tirelake.rig.campaign import CampaignSpec, read_campaign_yaml
 

@@ -108,7 +108,7 @@ def simulate_campaign(
 
     Returns the simulator's result and the figure files written (none without ``figures``).
     """
-    from tirelake.rig.plots import plot_campaign
+    from tirelake.features.campaign_figures import plot_campaign
     from tirelake.rig.simulator import default_campaign, simulate
 
     result = simulate(
