@@ -40,7 +40,7 @@ from tirelake.flows import services
 from .headless import dom, needs_chromium, page, reap
 
 pytestmark = [pytest.mark.slow, needs_chromium]
-SUBFLOWS = ("pipeline-ingest", "build-features", "pipeline-train")
+SUBFLOWS = ("ingest-campaign", "build-features", "train-models")  # the stage flows, as they run alone too
 
 
 @dataclass(frozen=True)
