@@ -67,7 +67,6 @@ train:
                            # outputs are the same for any number (src/tirelake/models/fitting.py)
   registered:              # the models estimate-forces, export-onnx and models:/tire-*@champion use
     maneuvers: all         # every labelled revolution (free rolling: Fy, Fx ~ 0 are labels too); or a list
-    n_splits: 5            # folds of whole runs, each maneuver's runs spread over them (docs/models.md)
     confidence: 0.9        # the prediction interval: conformal, calibrated on runs held out
     interval_adaptive: false  # true: the width grows with |F| (docs/models.md: why not by default)
     domain_components: 0.999  # the out-of-domain check's PCA: components up to this share of variance

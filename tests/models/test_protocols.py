@@ -199,32 +199,3 @@ def test_a_protocol_the_data_cannot_run_is_na_with_its_reason_and_the_others_run
     assert results["kfold"].n_splits_requested == 10
     with pytest.raises(BadInputError, match="too few for a 70/15/15 split"):
         evaluate(build_dataset(make_table({"r1": list(range(5))}), "Fz", maneuvers=None), _Mean())
-
-
-def test_runs_held_out_by_maneuver_leave_every_maneuver_in_every_fold_s_training(make_table):
-    """The registered role's five folds: a maneuver's runs are spread over the folds.
-
-    Sized so that GroupKFold (which balances fold sizes, largest run first) puts the four small
-    driving runs together in the lightest fold: that fold's model would never see driving."""
-    import polars as pl
-
-    from tirelake.models.protocols import plan_grouped
-
-    sizes = {f"c{k}": 100 for k in range(4)} | {"f0": 40} | {f"d{k}": 10 for k in range(4)}
-    table = make_table({run: list(range(n)) for run, n in sizes.items()})
-    kind = {"c": "cornering", "f": "free_rolling", "d": "driving"}
-    table = table.with_columns(pl.col("run").str.slice(0, 1).replace(kind).alias("maneuver"))
-    ds = dataset_for(table, "Fz", "nn", maneuvers=None)
-    maneuver = ds.keys["maneuver"].to_numpy()
-
-    def lacking(plan) -> list[int]:
-        return [f.fold for f in plan.folds if "driving" not in set(maneuver[np.union1d(f.train, f.val)])]
-
-    assert lacking(plan_grouped(ds, n_splits=5)), "the case must defeat the unstratified folds"
-    spread = plan_grouped(ds, n_splits=5, by_maneuver=True)
-    assert len(spread.folds) == 5 and not lacking(spread)
-    covered = np.concatenate([f.test for f in spread.folds])
-    assert np.array_equal(np.sort(covered), np.arange(len(ds)))  # every revolution tested once
-    for fold in spread.folds:
-        assert not set(ds.groups[fold.test]) & set(ds.groups[np.union1d(fold.train, fold.val)])
-        assert np.sum(np.isin(np.unique(ds.groups[fold.test]), [f"d{k}" for k in range(4)])) <= 1

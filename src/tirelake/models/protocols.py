@@ -346,15 +346,9 @@ def plan_grouped(
     val_fraction: float = 0.15,
     random_state: int = 0,
     few_groups: Literal["reduce", "error"] = "reduce",
-    by_maneuver: bool = False,
 ) -> ProtocolPlan:
-    """k-fold over whole runs (GroupKFold); with fewer runs than folds, one run per fold (see module doc).
-
-    ``by_maneuver``: the runs of each maneuver spread over the folds (``StratifiedGroupKFold`` on
-    the runs' maneuvers), for data of several maneuvers in few folds: unstratified, five folds put
-    the demo's four driving runs in one, and that fold's model never saw a driving revolution.
-    """
-    from sklearn.model_selection import GroupKFold, StratifiedGroupKFold
+    """k-fold over whole runs (GroupKFold); with fewer runs than folds, one run per fold (see module doc)."""
+    from sklearn.model_selection import GroupKFold
 
     n_groups = dataset.n_groups
     if n_groups < 2:
@@ -372,12 +366,7 @@ def plan_grouped(
         note = f"only {n_groups} runs for {n_splits} folds: reduced to {k} folds (leave one run out)"
     rng = np.random.default_rng(random_state)
     folds = []
-    maneuvers = dataset.keys["maneuver"].to_numpy() if "maneuver" in dataset.keys.columns else None
-    if by_maneuver and maneuvers is not None and np.unique(maneuvers).size > 1:
-        splits = StratifiedGroupKFold(n_splits=k).split(dataset.y, maneuvers, groups=dataset.groups)
-    else:
-        splits = GroupKFold(n_splits=k).split(dataset.y, groups=dataset.groups)
-    for i, (train_all, test) in enumerate(splits):
+    for i, (train_all, test) in enumerate(GroupKFold(n_splits=k).split(dataset.y, groups=dataset.groups)):
         train, val, fold_note = _carve_runs(dataset, train_all, val_fraction, rng)
         runs = ", ".join(sorted(np.unique(dataset.groups[test]).tolist()))
         folds.append(FoldPlan(i, f"runs {runs}", train, val, test, fold_note))

@@ -233,7 +233,7 @@ def submit_registered(
             reused.append(name)
     label = f"{dataset.force}-{estimator.method} registered"
     if "grouped" not in pending:
-        plan = plan_grouped(dataset, n_splits=n_splits, random_state=random_state, by_maneuver=True)
+        plan = plan_grouped(dataset, n_splits=n_splits, random_state=random_state)
         pending["grouped"] = submit(plan, dataset, estimator, pool, label)
     if "lodo" not in pending and dataset.n_days >= 2:
         pending["lodo"] = submit(
