@@ -28,9 +28,15 @@ def load_models(
     template: str = DEFAULT_MODEL_URI,
     forces: Sequence[str] = FORCES,
     overrides: Mapping[str, str] | None = None,
-    n_points: int = 71,
+    n_points: int | None = None,
 ) -> ForceModels:
-    """Load one model per force from MLflow (the store of ``tirelake.tracking``)."""
+    """Load one model per force from MLflow (the store of ``tirelake.tracking``); ``n_points``: the
+    values per window the models read (default: params.yaml's featurize window)."""
+    if n_points is None:
+        from tirelake.config import load_params
+        from tirelake.features.params import window_points
+
+        n_points = window_points(load_params())
     store = tracking.setup()
     uris = [(overrides or {}).get(f) or model_uri(template, f) for f in forces]
     local = Path(store.removeprefix("sqlite:///")) if store.startswith("sqlite:///") else None
