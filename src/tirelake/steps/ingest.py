@@ -157,10 +157,6 @@ class IngestSession:
         """The runs, biggest first: with several workers the long ones start early."""
         return sorted(self.scan.jobs, key=lambda j: (-j.size_hint(), j.day, j.run_id))
 
-    def run(self, job: RunJob) -> RunOutcome:
-        """One run; an internal error becomes a 'failed' outcome instead of stopping the others."""
-        return ingest_job(job, self.ctx)
-
     def finish(self, outcomes: list[RunOutcome]) -> IngestSummary:
         self._stack.close()
         ordered = sorted(outcomes, key=lambda o: (o.day, o.run))
