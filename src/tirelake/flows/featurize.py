@@ -11,17 +11,15 @@ skip, not Prefect's cache.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
 from typing import Any
 
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 from prefect.cache_policies import NO_CACHE
-from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
-from prefect.utilities.annotations import unmapped
 
 from tirelake.errors import BadInputError
+from tirelake.flows.mapping import task_map
 from tirelake.rig.campaign import named_campaign
 from tirelake.steps.featurize import (
     ACTION_FAILED,
@@ -44,11 +42,6 @@ def featurize_run_task(job: RunJob, ctx: FeaturizeContext) -> RunResult:
     return featurize_job(job, ctx)
 
 
-def _as_tasks(jobs: Sequence[RunJob], ctx: FeaturizeContext) -> Iterator[RunResult]:
-    for future in as_completed(featurize_run_task.map(jobs, ctx=unmapped(ctx))):
-        yield future.result()
-
-
 @flow(
     name="build-features",
     description="Contact-patch features of a campaign: revolutions, B/C/D, 0.5° windows, labels and flags.",
@@ -69,7 +62,9 @@ def build_features(lake: str | None = None, campaign: str | None = None) -> dict
         def planned(jobs: list[RunJob], name: str = name) -> None:
             logger.info("campaign %s: %d committed runs in %s", name, len(jobs), lake_dir)
 
-        summary = featurize_campaign(lake_dir, name, params, on_start=planned, run_map=_as_tasks)
+        summary = featurize_campaign(
+            lake_dir, name, params, on_start=planned, run_map=task_map(featurize_run_task)
+        )
         logger.info(summary.headline())
         for line in summary.installation_lines():
             logger.info(line)

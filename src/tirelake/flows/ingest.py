@@ -13,17 +13,15 @@ content, so it would skip a re-exported run. The lake's own content hashes decid
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
 from typing import Any
 
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 from prefect.cache_policies import NO_CACHE
-from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
-from prefect.utilities.annotations import unmapped
 
 from tirelake.config import load_params, project_root, resolve
+from tirelake.flows.mapping import task_map
 from tirelake.flows.progress import Progress
 from tirelake.ingest import IngestParams, RunOutcome
 from tirelake.ingest.discover import RunJob
@@ -39,13 +37,6 @@ def ingest_run_task(job: RunJob, ctx: IngestContext) -> RunOutcome:
     """One run into the lake, in whichever process the runner picks (a bad run ends quarantined,
     an internal error 'failed': never a failed task)."""
     return ingest_job(job, ctx)
-
-
-def _as_tasks(jobs: Sequence[RunJob], ctx: IngestContext) -> Iterator[RunOutcome]:
-    # The context (lake, spec, knobs) is what a run needs; the session, with its lock, stays in the
-    # flow. (Not `quote`d: a quoted argument reaches a Dask worker as a bare tuple.)
-    for future in as_completed(ingest_run_task.map(jobs, ctx=unmapped(ctx))):
-        yield future.result()
 
 
 @flow(
@@ -87,7 +78,7 @@ def ingest_campaign_flow(
         IngestParams.from_mapping(section),
         on_start=started,
         on_outcome=lambda _outcome, done, total: progress.at(done / max(total, 1)),
-        run_map=_as_tasks,
+        run_map=task_map(ingest_run_task),  # the session, with its lock, stays here
     )
     logger.info(summary.headline())
     for problem in summary.problems():

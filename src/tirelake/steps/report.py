@@ -243,11 +243,18 @@ def build_report(
     return Report(text, table_path, metrics_path, written, plots)
 
 
-def report(settings: ReportParams, campaign: str | None = None) -> Report:
-    """``build_report`` of the settings' models into their ``out`` (the DVC stage's report)."""
+def report(
+    settings: ReportParams,
+    campaign: str | None = None,
+    *,
+    models: Path | None = None,
+    out: Path | None = None,
+) -> Report:
+    """``build_report`` with the settings' knobs: of ``models`` (default the settings') into ``out``
+    (default the settings'; the DVC stage's report)."""
     return build_report(
-        settings.models,
-        settings.out,
+        models or settings.models,
+        out or settings.out,
         settings.lake,
         champion_protocol=settings.champion_protocol,
         n_points=settings.n_points,
@@ -274,16 +281,7 @@ def report_pairs(
         source = settings.models
         if forces or methods:
             source = select_models(source, wanted_pairs(source, forces, methods), Path(scratch) / "m")
-        target = out or settings.out / campaign_rows(source)[1]
-        return build_report(
-            source,
-            target,
-            settings.lake,
-            champion_protocol=settings.champion_protocol,
-            n_points=settings.n_points,
-            figure_method=settings.figure_method,
-            calibration_effect_json=settings.calibration_effect_json,
-        )
+        return report(settings, models=source, out=out or settings.out / campaign_rows(source)[1])
 
 
 def select_models(models: Path, pairs: Sequence[tuple[str, str]], into: Path) -> Path:
