@@ -12,6 +12,7 @@ stages:
     deps:
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
+      - src/tirelake/cli/exit.py
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/simulate.py
@@ -38,6 +39,7 @@ stages:
       - ${ingest.campaign}
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
+      - src/tirelake/cli/exit.py
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/ingest.py
@@ -69,6 +71,7 @@ stages:
       - data/lake/campaigns
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
+      - src/tirelake/cli/exit.py
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/features
@@ -115,6 +118,7 @@ stages:
         - data/lake/revolutions
         - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
         - src/tirelake/cli/__init__.py
+        - src/tirelake/cli/exit.py
         - src/tirelake/config.py
         - src/tirelake/errors.py
         - src/tirelake/cli/train.py
@@ -156,6 +160,7 @@ stages:
       - models  # the corrected side as the train stages measured it: not fitted twice
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
+      - src/tirelake/cli/exit.py
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/report.py  # with `report`: the whole of report/ (tests/flows/test_dvc_deps.py)
@@ -199,6 +204,7 @@ stages:
       - reports/calibration_effect.json
       - src/tirelake/__init__.py  # every command: the package, the CLI, config and errors
       - src/tirelake/cli/__init__.py
+      - src/tirelake/cli/exit.py
       - src/tirelake/config.py
       - src/tirelake/errors.py
       - src/tirelake/cli/report.py

@@ -10,6 +10,7 @@ import pytest
 from tirelake.models import build_dataset, dataset_for, evaluate, make_estimator
 from tirelake.models.base import ForceEstimator, threads_pinned
 from tirelake.models.fitting import FitPool, FitProgress, clock, default_workers, every
+from tirelake.models.protocols import submit_protocols
 from tirelake.models.registered import train_registered
 
 SMALL = {"nn": {"max_epochs": 300}, "rf": {"n_estimators": 12}, "gbm": {"max_iter": 40}, "physics": {}}
@@ -154,3 +155,51 @@ def test_a_failing_progress_report_never_fails_a_fit(fz):
     with FitPool(2, broken) as pool:
         result = evaluate(fz, _Recorder(), ("kfold",), {"kfold": {"n_splits": 3}}, pool=pool)
     assert len(result["kfold"].folds) == 3
+
+
+def test_held_starts_the_costliest_group_first_and_its_costliest_fit_first():
+    """One worker runs jobs as they start, so the log is the start order: groups by their total cost
+    (b: 9 before a: 6 before c: 1), fits by their cost inside a group, its aside work after them."""
+    log: list[str] = []
+    with FitPool(1) as pool:
+        with pool.held() as held:
+            futures = {}
+            for group, costs in (("a", (1.0, 5.0)), ("b", (4.0, 5.0)), ("c", (1.0,))):
+                held.group(group)
+                for i, cost in enumerate(costs):
+                    name = f"{group}{i}"
+                    futures[name] = pool.submit(lambda n=name: log.append(n) or n, cost=cost)
+                futures[f"{group}-aside"] = pool.aside(lambda n=f"{group}-aside": log.append(n) or n)
+            assert log == []  # nothing starts inside the block
+        assert held.order == ["b", "a", "c"]
+    assert log == ["b1", "b0", "b-aside", "a1", "a0", "a-aside", "c0", "c-aside"]
+    assert {name: f.result() for name, f in futures.items()} == {name: name for name in futures}
+
+
+def test_held_fits_in_threads_give_the_results_of_fits_submitted_one_by_one(fz):
+    est = make_estimator("nn", SMALL["nn"], dataset=fz)
+    options = {"kfold": {"n_splits": 4}, "grouped": {"n_splits": 4}}
+    alone = evaluate(fz, est, ("paper", "kfold", "grouped"), options)
+    seen: list[FitProgress] = []
+    with FitPool(2, seen.append) as pool:
+        with pool.held():
+            pending = submit_protocols(fz, est, ("paper", "kfold", "grouped"), options, pool)
+        held = {name: p.result() for name, p in pending.items()}
+    for name, result in alone.items():
+        assert [f.test_nrms for f in held[name].folds] == [f.test_nrms for f in result.folds]
+    assert seen[-1].done == seen[-1].total == 9
+
+
+def test_held_left_by_an_error_starts_nothing_and_the_errors_of_fits_still_arrive():
+    ran: list[int] = []
+    with FitPool(2) as pool:
+        with pytest.raises(KeyError), pool.held():
+            pool.submit(lambda: ran.append(1), cost=1.0)
+            raise KeyError("a dataset that cannot be built")
+        with pool.held():
+            broken = pool.submit(lambda: 1 / 0, cost=2.0)
+            fine = pool.submit(lambda: 7, cost=1.0)
+        assert fine.result() == 7
+        with pytest.raises(ZeroDivisionError):
+            broken.result()
+    assert ran == []

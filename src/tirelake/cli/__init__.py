@@ -12,6 +12,7 @@ import sys
 
 import typer
 
+from tirelake.cli.exit import exit_code, leave
 from tirelake.config import quiet_telemetry
 from tirelake.errors import TirelakeError
 
@@ -49,10 +50,21 @@ def fail(message: str, code: int = 2) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """The console script. Run as a process (no ``argv``), it ends without the interpreter's
+    teardown (``cli.exit``: 1.5–2.4 s a step, which a DVC stage waits for); given ``argv``, it
+    exits the ordinary way."""
     quiet_telemetry()
     _register_commands()
     try:
         app(args=argv, standalone_mode=True)
+        code = 0
     except TirelakeError as exc:
         typer.echo(f"tirelake: error: {exc}", err=True)
-        sys.exit(exc.exit_code)
+        code = exc.exit_code
+    except SystemExit as exc:
+        if argv is not None:
+            raise
+        code = exit_code(exc)
+    if argv is not None:
+        sys.exit(code)
+    leave(code)

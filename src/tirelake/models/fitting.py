@@ -22,7 +22,16 @@ Same outputs whatever the number of workers or the order fits finish in:
   histogram boosting grows its trees node by node in Python, 1.2x on two threads) is fitted in
   ``workers`` worker processes instead (forkserver, one thread each), its dataset pickled to them.
 
-Jobs start in the order submitted (submit the costliest first), results come back as futures.
+Jobs start in the order submitted, or — submitted inside ``held()`` — in the longest-first order of
+the whole set (below); results come back as futures either way.
+Longest first (``held``): a stage submits every fit of its (force, method) pairs before the first
+starts, and the pool starts them by groups (a pair), the costliest group first and within a group
+the costliest fit first, each group's ``aside`` work right after its fits. Submitted in the order
+they were written (Fx, Fy, Fz), the stage ended on Fz's fit on every revolution, its largest,
+alone on one core for 4 s (random forest) while the other idled; in this order it ends on the
+smallest fits of the cheapest pair, and the calling thread finishes the pairs in the order they
+started, each while the later ones fit.
+
 ``FitProgress`` says how many fits of how many are done, with elapsed and remaining time
 estimated from the cost of the fits done (a fit's cost ~ its training inputs), for the progress
 line of the CLI and the Prefect run's log.
@@ -34,9 +43,9 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from tirelake.models.base import pin_threads
@@ -84,6 +93,52 @@ def every(seconds: float, callback: Callable[[FitProgress], None]) -> Callable[[
     return report
 
 
+@dataclass
+class _Job:
+    """A submission waiting in ``FitPool.held``: what to run, how, and the future it answers."""
+
+    fn: Callable[..., Any]
+    args: tuple[Any, ...]
+    cost: float
+    label: str
+    safe: bool
+    process: bool
+    aside: bool
+    future: Future = field(default_factory=Future)
+
+
+class Held:
+    """The submissions of one ``FitPool.held`` block, by group; ``order``: the groups' keys in the
+    order their work started (set when the block ends)."""
+
+    def __init__(self) -> None:
+        self.jobs: dict[Hashable, list[_Job]] = {}
+        self.key: Hashable = None
+        self.order: list[Hashable] = []
+
+    def group(self, key: Hashable) -> None:
+        """What is submitted from now on belongs to group ``key`` (a pair): it starts with its group."""
+        self.key = key
+
+    def add(self, job: _Job) -> Future:
+        self.jobs.setdefault(self.key, []).append(job)
+        return job.future
+
+    def schedule(self) -> list[_Job]:
+        """The costliest group first; in a group the costliest fit first, then its aside work."""
+
+        def total(key: Hashable) -> float:
+            return sum(job.cost for job in self.jobs[key] if not job.aside)
+
+        self.order = sorted(self.jobs, key=lambda key: -total(key))  # stable: ties keep their order
+        out: list[_Job] = []
+        for key in self.order:
+            jobs = self.jobs[key]
+            out += sorted((j for j in jobs if not j.aside), key=lambda j: -j.cost)
+            out += [j for j in jobs if j.aside]
+        return out
+
+
 def default_workers(requested: int | None = 0) -> int:
     """``0`` or ``None``: one worker per core this process may use; otherwise the number asked."""
     if requested:
@@ -112,6 +167,7 @@ class FitPool:
         self._started = time.perf_counter()
         self._executor: ThreadPoolExecutor | None = None
         self._processes: ProcessPoolExecutor | None = None
+        self._held: Held | None = None
         if self.workers > 1:
             from threadpoolctl import threadpool_limits
 
@@ -129,35 +185,72 @@ class FitPool:
         process: bool = False,
     ) -> Future[T]:
         """Queue ``fn(*args)``; ``safe=False`` runs it now, in this thread (see the module doc);
-        ``process=True`` runs it in a worker process (``fn`` and its arguments must pickle)."""
+        ``process=True`` runs it in a worker process (``fn`` and its arguments must pickle).
+        Inside ``held()`` it waits for the end of the block, as does everything submitted there."""
         with self._lock:
             self._total += 1
             self._cost_total += cost
-        if self._executor is None or not safe:
-            future: Future[T] = Future()
-            try:
-                future.set_result(self._run(fn, args, cost, label))
-            except BaseException as exc:  # delivered by future.result(), as from a thread
-                future.set_exception(exc)
-            return future
-        if process:
-            done = self._process_pool().submit(fn, *args)
-            done.add_done_callback(lambda _: self._finished(cost, label))
-            return done
-        return self._executor.submit(self._run, fn, args, cost, label)
+        job = _Job(fn, args, cost, label, safe, process, aside=False)
+        if self._held is not None:
+            return self._held.add(job)
+        self._start(job)
+        return job.future
 
     def aside(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         """Work beside the fits that is not a fit (the registered role's domain checks): queued in
         the same threads after what is already queued — so a stage's last checks fill the core the
         last fit leaves idle — and not counted in the progress (one worker: run now)."""
-        if self._executor is None:
-            future: Future[T] = Future()
-            try:
-                future.set_result(fn(*args))
-            except BaseException as exc:
-                future.set_exception(exc)
-            return future
-        return self._executor.submit(fn, *args)
+        job = _Job(fn, args, 0.0, "", True, False, aside=True)
+        if self._held is not None:
+            return self._held.add(job)
+        self._start(job)
+        return job.future
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[Held]:
+        """Submissions inside the block wait; at its end they start longest first (module doc).
+
+        ``held.group(key)`` puts what follows in group ``key``; after the block, ``held.order``
+        lists the groups in the order they started (finish them in that order). The results are
+        those of any other order: every fit is seeded on its own. A block left by an exception
+        starts nothing.
+        """
+        if self._held is not None:
+            raise RuntimeError("FitPool.held: already holding")
+        held = self._held = Held()
+        try:
+            yield held
+        finally:
+            self._held = None
+        for job in held.schedule():
+            self._start(job)
+
+    def _start(self, job: _Job) -> None:
+        """Run a job now (one worker, or not ``safe``), in a worker process, or in the threads."""
+        future = job.future
+        if job.aside:
+            if self._executor is None:
+                _settle(future, job.fn, job.args)
+            else:
+                self._executor.submit(_settle, future, job.fn, job.args)
+            return
+        if self._executor is None or not job.safe:
+            _settle(future, self._run, (job.fn, job.args, job.cost, job.label))
+        elif job.process:
+            done = self._process_pool().submit(job.fn, *job.args)
+            done.add_done_callback(lambda d: self._answer(d, future, job.cost, job.label))
+        else:
+            self._executor.submit(_settle, future, self._run, (job.fn, job.args, job.cost, job.label))
+
+    def _answer(self, done: Future, future: Future, cost: float, label: str) -> None:
+        """A worker process's result, passed on to the job's future once counted as done."""
+        self._finished(cost, label)
+        if done.cancelled():
+            future.cancel()
+        elif done.exception() is not None:
+            future.set_exception(done.exception())
+        else:
+            future.set_result(done.result())
 
     def _process_pool(self) -> ProcessPoolExecutor:
         """Worker processes, started on first use (forkserver: not a fork of this threaded process)."""
@@ -209,6 +302,16 @@ class FitPool:
         self.close()
 
 
+def _settle(future: Future, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+    """``fn(*args)`` into ``future``: its result, or the exception, as ``future.result()`` gives it."""
+    if not future.set_running_or_notify_cancel():
+        return
+    try:
+        future.set_result(fn(*args))
+    except BaseException as exc:
+        future.set_exception(exc)
+
+
 _WORKER_LIMITS: list[Any] = []  # a worker process's thread limits, kept for its lifetime
 
 
@@ -225,4 +328,4 @@ def pool_or_inline(pool: FitPool | None) -> FitPool:
     return pool if pool is not None else FitPool(1)
 
 
-__all__ = ["FitPool", "FitProgress", "clock", "default_workers", "every", "pool_or_inline"]
+__all__ = ["FitPool", "FitProgress", "Held", "clock", "default_workers", "every", "pool_or_inline"]

@@ -451,30 +451,40 @@ def train_all(
 ) -> list[TrainResult]:
     """Every (force, method): all their fits queued at once in one ``FitPool``, finished in turn.
 
-    ``workers`` (default params.yaml ``train.workers``; 0 = one per core) fits run side by side;
-    while the pool fits the later pairs, this thread writes, logs and registers the earlier ones.
-    The outputs are the same for any number of workers (``models.fitting``).
+    The pool starts them longest first (``FitPool.held``: the costliest pair first), and this
+    thread finishes the pairs in that order; ``on_result`` sees them so, the list returned is in
+    ``forces`` × ``methods`` order. ``workers`` (default params.yaml ``train.workers``; 0 = one
+    per core) fits run side by side; while the pool fits the later pairs, this thread writes, logs
+    and registers the earlier ones. The outputs are the same for any number of workers (``models.fitting``).
     """
     all_params = params or load_params()
     train = TrainParams.from_params(all_params)
     table = revolutions_for(lake, campaign, window_points(all_params))
     count = default_workers(train.workers if workers is None else workers)
     out: list[TrainResult] = []
+    pairs = [(force, method) for force in forces for method in methods]
     with FitPool(count, on_progress) as pool:
-        pending = [
-            submit_force_method(force, method, table, all_params, pool)
-            for force in forces
-            for method in methods
-        ]
-        for job in pending:
+        with pool.held() as held:  # every fit queued before the first starts: longest first
+            pending = []
+            for pair in pairs:
+                held.group(pair)
+                pending.append(submit_force_method(*pair, table, all_params, pool))
+        by_pair = dict(zip(pairs, pending, strict=True))
+        started = held.order + [p for p in pairs if p not in held.order]  # (a pair with no fit: last)
+        for pair in started:  # the order they started in, so each is done about when reached
             out.append(
                 finish_force_method(
-                    job, out_root=out_root, params=all_params, track=track, parent_run_id=parent_run_id
+                    by_pair[pair],
+                    out_root=out_root,
+                    params=all_params,
+                    track=track,
+                    parent_run_id=parent_run_id,
                 )
             )
             if on_result:
                 on_result(out[-1])
-    return out
+    rank = {pair: i for i, pair in enumerate(pairs)}
+    return sorted(out, key=lambda r: rank[(r.force, r.method)])
 
 
 __all__ = [
