@@ -137,12 +137,48 @@ def _pass_through(cmd: list[str]) -> tuple[int, list[tuple[str, float]]]:
     return proc.wait(), marks
 
 
+def machine_ticks() -> dict[str, int] | None:
+    """The whole machine's CPU time so far (``/proc/stat``, clock ticks): busy, idle and stolen.
+
+    Stolen time is what the hypervisor gave another guest while this one wanted to run: on a
+    shared host the same code took 1.9x as long an hour apart, and the steal share says whether
+    a slow run was the host's. None off Linux.
+    """
+    try:
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return {"busy": user + nice + system + irq + softirq, "idle": idle + iowait, "steal": steal}
+
+
+def cpu_use(before: dict[str, int] | None, after: dict[str, int] | None, work_s: float, wall_s: float):
+    """The run's CPU: its own (the stages' processes), the machine's busy and stolen shares."""
+    out: dict[str, float] = {"cpu_seconds": round(work_s, 1), "cores_used": round(work_s / wall_s, 2)}
+    if before and after:
+        delta = {k: after[k] - before[k] for k in before}
+        total = sum(delta.values()) or 1
+        out |= {
+            "machine_busy_share": round(delta["busy"] / total, 3),
+            "steal_share": round(delta["steal"] / total, 3),
+        }
+    return out
+
+
 def stage_times(marks: list[tuple[str, float]], end: float) -> dict[str, float]:
     """Each stage's seconds: from its ``Running stage`` line to the next one (or the end)."""
     out = {}
     for (name, start), nxt in zip(marks, [*marks[1:], ("", end)], strict=True):
         out[name] = round(nxt[1] - start, 1)
     return out
+
+
+def _children_cpu() -> float:
+    """CPU seconds of the finished child processes (and theirs): dvc and every stage it ran."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> int:
@@ -160,15 +196,19 @@ def main() -> int:
         return 0
     load_before = os.getloadavg()
     started_at = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    ticks_before, children_before = machine_ticks(), _children_cpu()
     start = time.perf_counter()
     status, marks = _pass_through([*_dvc(), "repro"])
     end = time.perf_counter()
+    cpu = cpu_use(ticks_before, machine_ticks(), _children_cpu() - children_before, end - start)
     times = stage_times(marks, end)
     total = end - start
     print("\nmake demo: the stages' times", flush=True)
     for name, seconds in times.items():
         print(f"  {name:<22} {clock(seconds)}")
     print(f"  {'total':<22} {clock(total)}  (dvc repro, from its start; exit status {status})")
+    steal = f", {cpu['steal_share']:.0%} of the machine's CPU stolen" if "steal_share" in cpu else ""
+    print(f"  cpu: {cpu['cpu_seconds']:.0f} s, {cpu['cores_used']:.2f} cores on average{steal}")
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout.strip()
@@ -185,6 +225,7 @@ def main() -> int:
         "load_average_after": [round(v, 2) for v in os.getloadavg()],
         "stages": times,
         "total_seconds": round(total, 1),
+        "cpu": cpu,
         "dvc_exit_status": status,
     }
     whole = status == 0 and set(all_stages) <= set(times)
