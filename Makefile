@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	@# the NN's and the RNN's numba kernels, compiled once per machine into their __pycache__
-	@# (10 s; a first training stage would otherwise compile them on one core while the other idles)
+	@# (10–15 s; a first training stage would otherwise compile them on one core while the other idles)
 	$(BIN)/python -c "from tirelake.models import nn_kernels, rnn_kernels; nn_kernels.warm_up(); rnn_kernels.warm_up()"
 	touch $(STAMP)
 

@@ -24,6 +24,7 @@ Same outputs whatever the number of workers or the order fits finish in:
 
 Jobs start in the order submitted, or — submitted inside ``held()`` — in the longest-first order of
 the whole set (below); results come back as futures either way.
+
 Longest first (``held``): a stage submits every fit of its (force, method) pairs before the first
 starts, and the pool starts them by groups (a pair), the costliest group first and within a group
 the costliest fit first, each group's ``aside`` work right after its fits. Submitted in the order
