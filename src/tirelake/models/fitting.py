@@ -199,8 +199,9 @@ class FitPool:
 
     def aside(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         """Work beside the fits that is not a fit (the registered role's domain checks): queued in
-        the same threads after what is already queued — so a stage's last checks fill the core the
-        last fit leaves idle — and not counted in the progress (one worker: run now)."""
+        the same threads after what is already queued (inside ``held()``: after its group's fits),
+        so a stage's last checks fill the core the last fit leaves idle; not counted in the
+        progress (one worker: run now)."""
         job = _Job(fn, args, 0.0, "", True, False, aside=True)
         if self._held is not None:
             return self._held.add(job)
