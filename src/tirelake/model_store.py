@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 from tirelake import tracking
 from tirelake.errors import BadInputError
 from tirelake.models.dataset import FORCES
+from tirelake.models.registry import skops_io
 from tirelake.online.models import DEFAULT_MODEL_URI, ForceModel, ForceModels, force_model, model_uri
 
 if TYPE_CHECKING:
@@ -56,6 +57,7 @@ def load_models(
 
 
 def _load_force_model(force: str, uri: str, n_points: int) -> ForceModel:
+    skops_io()  # before MLflow's skops flavour imports it, with torch
     import mlflow.sklearn
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient

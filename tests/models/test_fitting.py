@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 
 from tirelake.models import build_dataset, dataset_for, evaluate, make_estimator
 from tirelake.models.base import ForceEstimator, threads_pinned
-from tirelake.models.fitting import FitPool, FitProgress, clock, default_workers, every
+from tirelake.models.fitting import SWITCH_INTERVAL_S, FitPool, FitProgress, clock, default_workers, every
 from tirelake.models.protocols import submit_protocols
 from tirelake.models.registered import train_registered
 
@@ -83,6 +84,23 @@ def test_fits_run_in_pool_threads_pinned_and_unsafe_ones_in_the_caller(fz):
     assert all(name.startswith("fit") and pinned for name, pinned in safe)
     assert all(name == threading.current_thread().name for name, _ in unsafe)
     assert not threads_pinned()  # closed: the estimators' own thread settings apply again
+
+
+def test_a_multi_worker_pool_hands_the_gil_over_often_and_gives_the_interval_back():
+    before = sys.getswitchinterval()
+    assert before > SWITCH_INTERVAL_S  # Python's default, 5 ms
+    with FitPool(1):
+        assert sys.getswitchinterval() == before  # fits in the caller: nothing to hand over
+    outer = FitPool(2)
+    assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+    with FitPool(2):  # a pool inside a pool (a flow's task): still short
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+    assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)  # the outer one is still open
+    outer.close()
+    assert sys.getswitchinterval() == before
+    with pytest.raises(RuntimeError), FitPool(2):
+        raise RuntimeError("a stage failing")
+    assert sys.getswitchinterval() == before
 
 
 def test_progress_counts_every_fit_and_ends_with_nothing_left(fz):

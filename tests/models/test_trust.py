@@ -155,3 +155,39 @@ def test_the_interval_refuses_what_it_cannot_calibrate():
         ConformalInterval(adaptive=True).fit(np.arange(5.0), np.arange(5.0))
     with pytest.raises(BadInputError, match="not calibrated"):
         ConformalInterval().bounds([1.0])
+
+
+def test_a_domain_from_shared_run_moments_is_the_domain_from_its_own_windows():
+    from tirelake.models.domain import RunMoments
+
+    X, groups = _runs(12, 30, seed=8)
+    moments = RunMoments.of(X, groups)
+    keep = ~np.isin(groups, ["run3", "run7"])  # a fold's training runs: whole runs of the moments
+    shared = InputDomain(n_components=0.99).fit(X[keep], groups[keep], moments=moments)
+    own = InputDomain(n_components=0.99).fit(X[keep], groups[keep])
+    assert shared.n_components_ == own.n_components_
+    assert shared.threshold_ == pytest.approx(own.threshold_, rel=1e-10)
+    assert np.allclose(
+        shared.precision_, own.precision_, rtol=1e-9, atol=1e-12 * np.abs(own.precision_).max()
+    )
+    # a run cut short is not whole in the moments: they are not used (the fit is the rows' own)
+    part = np.flatnonzero(keep)[5:]
+    cut = InputDomain(n_components=0.99).fit(X[part], groups[part], moments=moments)
+    alone = InputDomain(n_components=0.99).fit(X[part], groups[part])
+    assert cut.threshold_ == pytest.approx(alone.threshold_, rel=1e-10)
+    assert cut.threshold_ != pytest.approx(shared.threshold_, rel=1e-6)
+
+
+def test_the_components_are_chosen_as_sklearns_pca_chooses_them():
+    X, groups = _runs(10, 30, seed=9)
+    for share in (0.5, 0.9, 0.99, 0.999):
+        domain = InputDomain(n_components=share).fit(X, groups)
+        Z = (X - X.mean(axis=0)) / X.std(axis=0)
+        assert (
+            domain.n_components_ == PCA(n_components=share, svd_solver="covariance_eigh").fit(Z).n_components_
+        )
+    assert InputDomain(n_components=500).fit(X, groups).n_components_ == 39  # a count beyond the rank
+    with pytest.raises(BadInputError, match="share"):
+        InputDomain(n_components=1.5).fit(X, groups)
+    with pytest.raises(BadInputError, match="at least 1"):
+        InputDomain(n_components=0).fit(X, groups)

@@ -33,7 +33,7 @@ from tirelake.models.protocols import (
     leave_one_day_out,
     paper_split,
 )
-from tirelake.models.registry import METHODS, SKOPS_TRUSTED_TYPES, dataset_for, make_estimator
+from tirelake.models.registry import METHODS, SKOPS_TRUSTED_TYPES, dataset_for, make_estimator, skops_io
 from tirelake.models.scaling import MinMaxScaling
 
 __all__ = [
@@ -61,4 +61,5 @@ __all__ = [
     "nrms",
     "paper_split",
     "rmse",
+    "skops_io",
 ]

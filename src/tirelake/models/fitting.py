@@ -18,6 +18,13 @@ Same outputs whatever the number of workers or the order fits finish in:
   run one at a time;
 * an estimator that is not safe to run beside another (``parallel_safe`` False: the RNN's torch
   engine seeds torch's process-wide generator) is fitted in the calling thread, one at a time;
+* while a multi-worker pool is open, the interpreter hands the GIL over every 0.1 ms instead of
+  every 5 ms (``sys.setswitchinterval``; ``SWITCH_INTERVAL_S``). The NN's and RNN's fits release
+  the GIL in their kernels but take it back between calls (each epoch, each batch); while the
+  calling thread runs Python (writing a finished pair's outputs, MLflow's logging, imports) a
+  fit waiting for the GIL waited up to 5 ms each time. Measured on two cores, two RNN fits of
+  the demo's Fy size beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms
+  (NN, Fz: 4.4 → 2.9 s); with the calling thread idle both take 2–3 s (benchmarks/bench_gil.py);
 * an estimator whose fit holds the GIL much of the time (``parallel_processes``: scikit-learn's
   histogram boosting grows its trees node by node in Python, 1.2x on two threads) is fitted in
   ``workers`` worker processes instead (forkserver, one thread each), its dataset pickled to them.
@@ -42,6 +49,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Hashable, Iterator
@@ -52,6 +60,22 @@ from typing import Any, TypeVar
 from tirelake.models.base import pin_threads
 
 T = TypeVar("T")
+
+SWITCH_INTERVAL_S = 1e-4  # the GIL's hand-over interval while a multi-worker pool is open (module doc)
+_SWITCH_LOCK = threading.Lock()
+_SWITCH: dict[str, Any] = {"pools": 0, "saved": None}
+
+
+def _short_switch(delta: int) -> None:
+    """Count a multi-worker pool in (+1) or out (-1): the first sets the short GIL interval, the
+    last gives the interpreter back the one it had (pools may nest or overlap in threads)."""
+    with _SWITCH_LOCK:
+        if delta > 0 and _SWITCH["pools"] == 0:
+            _SWITCH["saved"] = sys.getswitchinterval()
+            sys.setswitchinterval(min(_SWITCH["saved"], SWITCH_INTERVAL_S))
+        _SWITCH["pools"] += delta
+        if delta < 0 and _SWITCH["pools"] == 0:
+            sys.setswitchinterval(_SWITCH["saved"])
 
 
 @dataclass(frozen=True)
@@ -174,6 +198,7 @@ class FitPool:
 
             self._limits = threadpool_limits(limits=1)  # BLAS and OpenMP: one thread per fit
             pin_threads(+1)
+            _short_switch(+1)
             self._executor = ThreadPoolExecutor(self.workers, thread_name_prefix="fit")
 
     def submit(
@@ -291,6 +316,7 @@ class FitPool:
             self._executor.shutdown(wait=True)
             self._executor = None
             pin_threads(-1)
+            _short_switch(-1)
             self._limits.restore_original_limits()
 
     def __enter__(self) -> FitPool:
@@ -330,4 +356,13 @@ def pool_or_inline(pool: FitPool | None) -> FitPool:
     return pool if pool is not None else FitPool(1)
 
 
-__all__ = ["FitPool", "FitProgress", "Held", "clock", "default_workers", "every", "pool_or_inline"]
+__all__ = [
+    "SWITCH_INTERVAL_S",
+    "FitPool",
+    "FitProgress",
+    "Held",
+    "clock",
+    "default_workers",
+    "every",
+    "pool_or_inline",
+]

@@ -29,6 +29,7 @@ out (domains fitted without them).
 
 from __future__ import annotations
 
+import threading
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,7 +41,7 @@ from tirelake.errors import BadInputError
 from tirelake.models.base import ForceEstimator
 from tirelake.models.conformal import ConformalInterval, Coverage, held_out_coverage
 from tirelake.models.dataset import ForceDataset
-from tirelake.models.domain import InputDomain
+from tirelake.models.domain import InputDomain, RunMoments
 from tirelake.models.fitting import FitPool, pool_or_inline
 from tirelake.models.metrics import nrms
 from tirelake.models.protocols import ProtocolResult, plan_grouped, plan_lodo, submit, submit_fit_on_all
@@ -243,11 +244,12 @@ def submit_registered(
     # The domain checks need the folds, not the fits: queued now, they are done when the fits are.
     domain = dict(domain or {})
     runner = pool_or_inline(pool)
+    moments = _Moments(dataset)  # every check pools whole runs of the data set: one pass for all
     checks = {
-        name: [runner.aside(_fit_domain, dataset, train, domain) for train in _fold_training(p)]
+        name: [runner.aside(_fit_domain, dataset, train, domain, moments) for train in _fold_training(p)]
         for name, p in pending.items()
     }
-    whole = runner.aside(_fit_domain, dataset, np.arange(len(dataset)), domain)
+    whole = runner.aside(_fit_domain, dataset, np.arange(len(dataset)), domain, moments)
     return PendingRole(dataset, pending, model, confidence, adaptive, domain, tuple(reused), checks, whole)
 
 
@@ -260,8 +262,27 @@ def _fold_training(protocol: Any) -> list[np.ndarray]:
     return [np.union1d(f.train_index, f.val_index) for f in protocol.result().folds]
 
 
-def _fit_domain(dataset: ForceDataset, rows: np.ndarray, params: dict[str, Any]) -> InputDomain:
-    return InputDomain(**params).fit(dataset.X[rows], dataset.groups[rows])
+class _Moments:
+    """The data set's per-run moments (``RunMoments``), computed by the first check that needs
+    them; the checks run in the pool's threads, so the first one computes and the others wait."""
+
+    def __init__(self, dataset: ForceDataset) -> None:
+        self.dataset = dataset
+        self._lock = threading.Lock()
+        self._value: RunMoments | None = None
+
+    def get(self) -> RunMoments:
+        with self._lock:
+            if self._value is None:
+                self._value = RunMoments.of(self.dataset.X, self.dataset.groups)
+            return self._value
+
+
+def _fit_domain(
+    dataset: ForceDataset, rows: np.ndarray, params: dict[str, Any], moments: _Moments | None = None
+) -> InputDomain:
+    shared = None if moments is None else moments.get()
+    return InputDomain(**params).fit(dataset.X[rows], dataset.groups[rows], moments=shared)
 
 
 def _ran(protocol: Any) -> bool:

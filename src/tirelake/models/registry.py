@@ -1,5 +1,7 @@
 """The estimators by name, and the factory that builds one from a params dict (params.yaml).
 
+Also ``skops_io()``: the skops module that saves and loads them, imported without torch.
+
 The tracking shell and the CLI only ever say ``make_estimator("rf", params["train"]["rf"])``:
 the method names are the ones of the DVC matrix and the MLflow runs. Parameter lists from YAML
 become tuples; unknown parameters are refused by name (a typo in params.yaml must not silently
@@ -8,7 +10,9 @@ train the default). ``{"preset": "paper"}`` selects the RNN's paper configuratio
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
+from types import ModuleType
 from typing import Any
 
 import polars as pl
@@ -44,6 +48,32 @@ SKOPS_TRUSTED_TYPES: list[str] = [
     "sklearn.tree._tree.Tree",
     "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
 ]
+
+
+def skops_io() -> ModuleType:
+    """``skops.io``, imported without importing torch.
+
+    Why: importing skops.io lists every estimator scikit-learn has (``all_estimators``, for its
+    trusted types), and the package walk behind it imports each package it passes, among them
+    scikit-learn's array-API shim for torch, which imports torch: 1.6 s of one core in every
+    training, report and estimate process, none of which needs torch (the RNN's fitted weights
+    are numpy arrays). For the import, the shim is a placeholder module without a ``__path__``
+    (the walk does not enter it; the estimator list skips ``externals`` anyway: the same 208
+    trusted types); after it, the placeholder is gone and the shim imports as usual. MLflow's
+    skops flavour imports skops.io itself: call this first.
+    """
+    if "skops.io" in sys.modules:
+        return sys.modules["skops.io"]
+    shim = "sklearn.externals.array_api_compat.torch"
+    placeholder = None
+    if shim not in sys.modules and "torch" not in sys.modules:
+        placeholder = sys.modules[shim] = ModuleType(shim)
+    try:
+        import skops.io
+    finally:
+        if placeholder is not None and sys.modules.get(shim) is placeholder:
+            del sys.modules[shim]
+    return skops.io
 
 
 def _plain(value: Any) -> Any:

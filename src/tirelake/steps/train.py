@@ -38,7 +38,7 @@ from tirelake.errors import BadInputError
 from tirelake.features.params import window_points
 from tirelake.lake import store
 from tirelake.lake.location import Lake, S3Lake, as_lake
-from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, make_estimator
+from tirelake.models import SKOPS_TRUSTED_TYPES, dataset_for, make_estimator, skops_io
 from tirelake.models.dataset import FORCES
 from tirelake.models.fitting import FitPool, FitProgress, default_workers
 from tirelake.models.protocols import submit_protocols
@@ -293,8 +293,7 @@ def _write_outputs(out_dir: Path, summary: dict[str, Any], results, dataset, mod
     ``registered/lodo``) with their interval (``lo_n``, ``hi_n``) and domain check
     (``domain_score``, ``out_of_domain``), each from a calibration that never saw the revolution.
     """
-    import skops.io as sio
-
+    sio = skops_io()
     (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     folds = {name: [float(v) for v in r.nrms_values] for name, r in results.items()}
     folds |= {f"registered/{name}": [float(v) for v in r.nrms_values] for name, r in role.results.items()}
