@@ -86,21 +86,22 @@ def test_fits_run_in_pool_threads_pinned_and_unsafe_ones_in_the_caller(fz):
     assert not threads_pinned()  # closed: the estimators' own thread settings apply again
 
 
-def test_a_multi_worker_pool_hands_the_gil_over_often_and_gives_the_interval_back():
+def test_a_busy_caller_hands_the_gil_over_often_and_gives_the_interval_back():
     before = sys.getswitchinterval()
     assert before > SWITCH_INTERVAL_S  # Python's default, 5 ms
-    with FitPool(1):
+    with FitPool(1) as alone, alone.caller_busy():
         assert sys.getswitchinterval() == before  # fits in the caller: nothing to hand over
-    outer = FitPool(2)
-    assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
-    with FitPool(2):  # a pool inside a pool (a flow's task): still short
-        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
-    assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)  # the outer one is still open
-    outer.close()
-    assert sys.getswitchinterval() == before
-    with pytest.raises(RuntimeError), FitPool(2):
-        raise RuntimeError("a stage failing")
-    assert sys.getswitchinterval() == before
+    with FitPool(2) as pool:
+        assert sys.getswitchinterval() == before  # the caller waiting: fits hand it over at 5 ms
+        with pool.caller_busy():
+            assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+            with FitPool(2) as inner, inner.caller_busy():  # a pool inside (a flow's task)
+                assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+            assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)  # the outer still busy
+        assert sys.getswitchinterval() == before
+        with pytest.raises(RuntimeError), pool.caller_busy():
+            raise RuntimeError("writing a pair's outputs failed")
+        assert sys.getswitchinterval() == before
 
 
 def test_progress_counts_every_fit_and_ends_with_nothing_left(fz):

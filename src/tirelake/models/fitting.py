@@ -18,13 +18,16 @@ Same outputs whatever the number of workers or the order fits finish in:
   run one at a time;
 * an estimator that is not safe to run beside another (``parallel_safe`` False: the RNN's torch
   engine seeds torch's process-wide generator) is fitted in the calling thread, one at a time;
-* while a multi-worker pool is open, the interpreter hands the GIL over every 0.1 ms instead of
-  every 5 ms (``sys.setswitchinterval``; ``SWITCH_INTERVAL_S``). The NN's and RNN's fits release
-  the GIL in their kernels but take it back between calls (each epoch, each batch); while the
-  calling thread runs Python (writing a finished pair's outputs, MLflow's logging, imports) a
-  fit waiting for the GIL waited up to 5 ms each time. Measured on two cores, two RNN fits of
-  the demo's Fy size beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms
-  (NN, Fz: 4.4 → 2.9 s); with the calling thread idle both take 2–3 s (benchmarks/bench_gil.py);
+* while the calling thread runs Python beside the fits (``FitPool.caller_busy``: a training stage
+  writing, logging and registering the pairs already done — MLflow, skops, matplotlib, imports),
+  the interpreter hands the GIL over every 0.1 ms instead of every 5 ms
+  (``sys.setswitchinterval``; ``SWITCH_INTERVAL_S``). The NN's and RNN's fits release the GIL in
+  their kernels but take it back between calls (each epoch, each batch), and waited up to 5 ms
+  behind the calling thread each time. Measured on two cores, two RNN fits of the demo's Fy size
+  beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms (NN, Fz:
+  4.4 → 2.9 s; benchmarks/bench_gil.py). Only then: fits that need the GIL often themselves
+  (a forest of 120 trees on Fx's 300 revolutions) hand it to each other more cheaply at 5 ms
+  (two of them side by side, calling thread idle: 0.49 s at 5 ms, 0.66 s at 0.1 ms);
 * an estimator whose fit holds the GIL much of the time (``parallel_processes``: scikit-learn's
   histogram boosting grows its trees node by node in Python, 1.2x on two threads) is fitted in
   ``workers`` worker processes instead (forkserver, one thread each), its dataset pickled to them.
@@ -67,8 +70,8 @@ _SWITCH: dict[str, Any] = {"pools": 0, "saved": None}
 
 
 def _short_switch(delta: int) -> None:
-    """Count a multi-worker pool in (+1) or out (-1): the first sets the short GIL interval, the
-    last gives the interpreter back the one it had (pools may nest or overlap in threads)."""
+    """Count a busy calling thread in (+1) or out (-1): the first sets the short GIL interval, the
+    last gives the interpreter back the one it had (pools may nest or run in several threads)."""
     with _SWITCH_LOCK:
         if delta > 0 and _SWITCH["pools"] == 0:
             _SWITCH["saved"] = sys.getswitchinterval()
@@ -149,6 +152,10 @@ class Held:
         self.jobs.setdefault(self.key, []).append(job)
         return job.future
 
+    def futures(self, key: Hashable) -> list[Future]:
+        """Every future of group ``key`` (its fits and its aside work)."""
+        return [job.future for job in self.jobs.get(key, [])]
+
     def schedule(self) -> list[_Job]:
         """The costliest group first; in a group the costliest fit first, then its aside work."""
 
@@ -198,7 +205,6 @@ class FitPool:
 
             self._limits = threadpool_limits(limits=1)  # BLAS and OpenMP: one thread per fit
             pin_threads(+1)
-            _short_switch(+1)
             self._executor = ThreadPoolExecutor(self.workers, thread_name_prefix="fit")
 
     def submit(
@@ -232,6 +238,19 @@ class FitPool:
             return self._held.add(job)
         self._start(job)
         return job.future
+
+    @contextlib.contextmanager
+    def caller_busy(self) -> Iterator[None]:
+        """The calling thread runs Python beside the fits in this block: the GIL changes hands
+        every ``SWITCH_INTERVAL_S`` meanwhile (module doc); one worker: nothing to hand over."""
+        if self._executor is None:
+            yield
+            return
+        _short_switch(+1)
+        try:
+            yield
+        finally:
+            _short_switch(-1)
 
     @contextlib.contextmanager
     def held(self) -> Iterator[Held]:
@@ -316,7 +335,6 @@ class FitPool:
             self._executor.shutdown(wait=True)
             self._executor = None
             pin_threads(-1)
-            _short_switch(-1)
             self._limits.restore_original_limits()
 
     def __enter__(self) -> FitPool:

@@ -25,6 +25,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -471,15 +472,16 @@ def train_all(
         by_pair = dict(zip(pairs, pending, strict=True))
         started = held.order + [p for p in pairs if p not in held.order]  # (a pair with no fit: last)
         for pair in started:  # the order they started in, so each is done about when reached
-            out.append(
-                finish_force_method(
+            wait(held.futures(pair))
+            with pool.caller_busy():  # writing and logging beside the later pairs' fits
+                finished = finish_force_method(
                     by_pair[pair],
                     out_root=out_root,
                     params=all_params,
                     track=track,
                     parent_run_id=parent_run_id,
                 )
-            )
+            out.append(finished)
             if on_result:
                 on_result(out[-1])
     rank = {pair: i for i, pair in enumerate(pairs)}
