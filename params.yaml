@@ -77,7 +77,7 @@ train:
     Fz: [ax, az]
   nn: {}                   # 10-5-1 logistic, full-batch Rprop, early-stopped (defaults: docs/models.md)
   rf:
-    n_estimators: 120
+    n_estimators: 100       # the paper used 100–150 trees; 120 cost a sixth more of the demo (docs/models.md)
   rnn: {}                  # GRU over 10 revolutions; {preset: paper} = SGD, lr 0.001, batch 50, 10000 epochs
   gbm: {}
   physics: {}
