@@ -26,8 +26,9 @@ Same outputs whatever the number of workers or the order fits finish in:
   behind the calling thread each time. Measured on two cores, two RNN fits of the demo's Fy size
   beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms (NN, Fz:
   4.4 → 2.9 s; benchmarks/bench_gil.py). Only then: fits that need the GIL often themselves
-  (a forest of 120 trees on Fx's 300 revolutions) hand it to each other more cheaply at 5 ms
-  (two of them side by side, calling thread idle: 0.49 s at 5 ms, 0.66 s at 0.1 ms);
+  (forests of 120 trees on the demo's Fx, 300 revolutions) handed it to each other more cheaply
+  at 5 ms (two side by side, calling thread idle: median of ten 0.82 s at 5 ms, 1.01 s at
+  0.1 ms; the synthetic Fx of bench_gil shows no difference either way);
 * an estimator whose fit holds the GIL much of the time (``parallel_processes``: scikit-learn's
   histogram boosting grows its trees node by node in Python, 1.2x on two threads) is fitted in
   ``workers`` worker processes instead (forkserver, one thread each), its dataset pickled to them.
