@@ -18,20 +18,22 @@ Same outputs whatever the number of workers or the order fits finish in:
   run one at a time;
 * an estimator that is not safe to run beside another (``parallel_safe`` False: the RNN's torch
   engine seeds torch's process-wide generator) is fitted in the calling thread, one at a time;
-* while the calling thread runs Python beside the fits (``FitPool.caller_busy``: a training stage
-  writing, logging and registering the pairs already done — MLflow, skops, matplotlib, imports),
-  the interpreter hands the GIL over every 0.1 ms instead of every 5 ms
-  (``sys.setswitchinterval``; ``SWITCH_INTERVAL_S``). The NN's and RNN's fits release the GIL in
-  their kernels but take it back between calls (each epoch, each batch), and waited up to 5 ms
-  behind the calling thread each time. Measured on two cores, two RNN fits of the demo's Fy size
-  beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms (NN, Fz:
-  4.4 → 2.9 s; benchmarks/bench_gil.py). Only then: fits that need the GIL often themselves
-  (forests of 120 trees on the demo's Fx, 300 revolutions) handed it to each other more cheaply
-  at 5 ms (two side by side, calling thread idle: median of ten 0.82 s at 5 ms, 1.01 s at
-  0.1 ms; the synthetic Fx of bench_gil shows no difference either way);
 * an estimator whose fit holds the GIL much of the time (``parallel_processes``: scikit-learn's
   histogram boosting grows its trees node by node in Python, 1.2x on two threads) is fitted in
   ``workers`` worker processes instead (forkserver, one thread each), its dataset pickled to them.
+
+While the calling thread runs Python beside the fits (``FitPool.caller_busy``: a training stage
+writing, logging and registering the pairs already done — MLflow, skops, matplotlib, imports),
+the interpreter hands the GIL over every 0.1 ms instead of every 5 ms
+(``sys.setswitchinterval``; ``SWITCH_INTERVAL_S``). The NN's and RNN's fits release the GIL in
+their kernels but take it back between calls (each epoch, each batch), and waited up to 5 ms
+behind the calling thread each time. Measured on two cores, two RNN fits of the demo's Fy size
+beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms (NN, Fz:
+4.4 → 2.9 s; benchmarks/bench_gil.py). Only then: fits that need the GIL often themselves
+(forests of 120 trees on the demo's Fx, 300 revolutions) handed it to each other more cheaply
+at 5 ms (two side by side, calling thread idle: median of ten 0.82 s at 5 ms, 1.01 s at
+0.1 ms; the synthetic Fx of bench_gil shows no difference either way). The switch interval
+changes no number.
 
 Jobs start in the order submitted, or — submitted inside ``held()`` — in the longest-first order of
 the whole set (below); results come back as futures either way.
@@ -65,20 +67,20 @@ from tirelake.models.base import pin_threads
 
 T = TypeVar("T")
 
-SWITCH_INTERVAL_S = 1e-4  # the GIL's hand-over interval while a multi-worker pool is open (module doc)
+SWITCH_INTERVAL_S = 1e-4  # the GIL's hand-over interval while the calling thread is busy (module doc)
 _SWITCH_LOCK = threading.Lock()
-_SWITCH: dict[str, Any] = {"pools": 0, "saved": None}
+_SWITCH: dict[str, Any] = {"busy": 0, "saved": None}
 
 
 def _short_switch(delta: int) -> None:
     """Count a busy calling thread in (+1) or out (-1): the first sets the short GIL interval, the
     last gives the interpreter back the one it had (pools may nest or run in several threads)."""
     with _SWITCH_LOCK:
-        if delta > 0 and _SWITCH["pools"] == 0:
+        if delta > 0 and _SWITCH["busy"] == 0:
             _SWITCH["saved"] = sys.getswitchinterval()
             sys.setswitchinterval(min(_SWITCH["saved"], SWITCH_INTERVAL_S))
-        _SWITCH["pools"] += delta
-        if delta < 0 and _SWITCH["pools"] == 0:
+        _SWITCH["busy"] += delta
+        if delta < 0 and _SWITCH["busy"] == 0:
             sys.setswitchinterval(_SWITCH["saved"])
 
 

@@ -56,11 +56,11 @@ def skops_io() -> ModuleType:
     Why: importing skops.io lists every estimator scikit-learn has (``all_estimators``, for its
     trusted types), and the package walk behind it imports each package it passes, among them
     scikit-learn's array-API shim for torch, which imports torch: 1.6 s of one core in every
-    training, report and estimate process, none of which needs torch (the RNN's fitted weights
-    are numpy arrays). For the import, the shim is a placeholder module without a ``__path__``
-    (the walk does not enter it; the estimator list skips ``externals`` anyway: the same 208
-    trusted types); after it, the placeholder is gone and the shim imports as usual. MLflow's
-    skops flavour imports skops.io itself: call this first.
+    training stage and every process that loads a registered model, none of which needs torch
+    (the RNN's fitted weights are numpy arrays). For the import, the shim is a placeholder
+    module without a ``__path__`` (the walk does not enter it; the estimator list skips
+    ``externals`` anyway: the same 208 trusted types); after it, the placeholder is gone and the
+    shim imports as usual. MLflow's skops flavour imports skops.io itself: call this first.
     """
     if "skops.io" in sys.modules:
         return sys.modules["skops.io"]
