@@ -34,6 +34,7 @@ windows, so free rolling at those speeds and loads is, rightly, in domain.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -204,6 +205,7 @@ class InputDomain(BaseEstimator):
         return X
 
 
+@dataclass(frozen=True)
 class RunMoments:
     """Per run: the count, the sum and the cross-product of its windows (about a common reference).
 
@@ -214,19 +216,11 @@ class RunMoments:
     numbers (the same digits as the windows' own covariance to ~1e-12).
     """
 
-    def __init__(
-        self,
-        runs: np.ndarray,
-        counts: np.ndarray,
-        sums: np.ndarray,
-        products: np.ndarray,
-        reference: np.ndarray,
-    ):
-        self.runs = runs
-        self.counts = counts
-        self.sums = sums
-        self.products = products
-        self.reference = reference
+    runs: np.ndarray  # the run labels, sorted
+    counts: np.ndarray  # (runs,) windows per run
+    sums: np.ndarray  # (runs, inputs) sums of (window − reference)
+    products: np.ndarray  # (runs, inputs, inputs) cross-products of (window − reference)
+    reference: np.ndarray  # (inputs,) the data set's mean window
 
     @classmethod
     def of(cls, X: Any, groups: Any) -> RunMoments:
