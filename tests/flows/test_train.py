@@ -88,6 +88,10 @@ def test_every_force_and_method_is_tracked_registered_and_reproducible(
             "plots/measured_vs_estimated.png", "plots/residuals.png", "plots/registered_runs_held_out.png"
         }  # fmt: skip
         assert run.data.params["registered.maneuvers"] == "all"
+        # the logged model carries the run's metrics (logged after it: MLflow links them itself)
+        (output,) = run.outputs.model_outputs
+        linked = {m.key for m in client.get_logged_model(output.model_id).metrics}
+        assert {k for k in metrics if not k.startswith("history/")} <= linked, run.info.run_name
     nn_run = next(r for r in children if r.info.run_name == "Fz-nn")
     history = client.get_metric_history(nn_run.info.run_id, "history/val_mse_scaled")
     assert len(history) > 10 and [m.step for m in history[:3]] == [0, 1, 2]

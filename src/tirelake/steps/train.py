@@ -364,9 +364,6 @@ def _track(
             metrics |= _paper_fold(fold)
             if fold.val_nrms is not None:
                 metrics["val_nrms"] = fold.val_nrms
-        mlflow.log_metrics(metrics)
-        if getattr(model, "history_", None):
-            tracking.log_metric_history(run.info.run_id, model.history_)
         figures = [
             (
                 measured_vs_estimated(
@@ -408,6 +405,13 @@ def _track(
             pip_requirements=PIP_REQUIREMENTS,
         )
         result.model_version = str(info.registered_model_version)
+        # After the model, not before: MLflow 3's log_model copies every metric the run already
+        # has onto the logged model, one history query per metric (0.7 s a pair on SQLite, more
+        # with the networks' curves); a metric logged after it is linked to the model by MLflow
+        # itself (the run's model output at step 0), so the run and the model show the same.
+        mlflow.log_metrics(metrics)
+        if getattr(model, "history_", None):
+            tracking.log_metric_history(run.info.run_id, model.history_)
     client = MlflowClient()
     model_name = tracking.REGISTERED_MODEL[result.force]
     version_tags = {
