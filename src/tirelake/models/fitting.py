@@ -30,9 +30,9 @@ their kernels but take it back between calls (each epoch, each batch), and waite
 behind the calling thread each time. Measured on two cores, two RNN fits of the demo's Fy size
 beside a calling thread busy half the time: 6.3 s at 5 ms, 3.9 s at 0.1 ms (NN, Fz:
 4.4 → 2.9 s; benchmarks/bench_gil.py). Only then: fits that need the GIL often themselves
-(forests of 120 trees on the demo's Fx, 300 revolutions) handed it to each other more cheaply
-at 5 ms (two side by side, calling thread idle: median of ten 0.82 s at 5 ms, 1.01 s at
-0.1 ms; the synthetic Fx of bench_gil shows no difference either way). The switch interval
+(forests on the demo's Fx, 300 revolutions; measured with 120 trees) handed it to each other
+more cheaply at 5 ms (two side by side, calling thread idle: median of ten 0.82 s at 5 ms,
+1.01 s at 0.1 ms; the synthetic Fx of bench_gil shows no difference either way). The switch interval
 changes no number.
 
 Jobs start in the order submitted, or — submitted inside ``held()`` — in the longest-first order of

@@ -279,10 +279,9 @@ class _Moments:
 
 
 def _fit_domain(
-    dataset: ForceDataset, rows: np.ndarray, params: dict[str, Any], moments: _Moments | None = None
+    dataset: ForceDataset, rows: np.ndarray, params: dict[str, Any], moments: _Moments
 ) -> InputDomain:
-    shared = None if moments is None else moments.get()
-    return InputDomain(**params).fit(dataset.X[rows], dataset.groups[rows], moments=shared)
+    return InputDomain(**params).fit(dataset.X[rows], dataset.groups[rows], moments=moments.get())
 
 
 def _ran(protocol: Any) -> bool:

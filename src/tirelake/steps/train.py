@@ -406,9 +406,10 @@ def _track(
         )
         result.model_version = str(info.registered_model_version)
         # After the model, not before: MLflow 3's log_model copies every metric the run already
-        # has onto the logged model, one history query per metric (0.7 s a pair on SQLite, more
-        # with the networks' curves); a metric logged after it is linked to the model by MLflow
-        # itself (the run's model output at step 0), so the run and the model show the same.
+        # has onto the logged model, one history query per metric (0.25 s a log_model on a
+        # scratch SQLite store with 90 metrics and two 1500-epoch curves, 0.05 s after); a metric
+        # logged after it is linked to the model by MLflow itself (the run's model output at
+        # step 0), so the run and the model show the same.
         mlflow.log_metrics(metrics)
         if getattr(model, "history_", None):
             tracking.log_metric_history(run.info.run_id, model.history_)
